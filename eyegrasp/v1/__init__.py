@@ -1,0 +1,1 @@
+"""Generated from protos/eyegrasp/v1 by `python -m eyegrasp.codegen`. Do not edit."""
