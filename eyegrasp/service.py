@@ -1,0 +1,421 @@
+"""The service chassis shared by every eyegrasp service.
+
+- :func:`create_server` is the server factory: binds 127.0.0.1 by default (port 0
+  in tests), registers gRPC health (NOT_SERVING until the backend says ready) and
+  reflection, maps domain exceptions (:mod:`eyegrasp.errors`) to status codes in
+  one interceptor, and logs one line per call.
+- :func:`main_for` is what ``python -m services.<name>`` runs: loads the cell
+  config, builds the service, serves until SIGTERM/SIGINT, then stops gracefully
+  (health NOT_SERVING, in-flight calls drained, backends closed) and exits 0.
+- :func:`channel` makes client channels with the cell's TLS settings.
+
+Binding a non-loopback address without TLS is refused unless the config says
+``[grpc] allow_plaintext_remote = true``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import ipaddress
+import logging
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import ModuleType
+from typing import Any, TypeVar
+
+import grpc
+from grpc_health.v1 import health, health_pb2, health_pb2_grpc
+from grpc_reflection.v1alpha import reflection
+
+from eyegrasp.config import CellConfig, GrpcConfig, ServiceConfig, TLSConfig, load_config, parse_options
+from eyegrasp.errors import ConfigError, EyegraspError
+
+log = logging.getLogger("eyegrasp.service")
+T = TypeVar("T")
+
+AddFn = Callable[[Any, grpc.Server], None]
+
+
+@dataclass
+class Bundle:
+    """What a service's ``build(ctx)`` returns."""
+
+    #: (add_XServicer_to_server, servicer) pairs.
+    servicers: list[tuple[AddFn, Any]]
+    #: Full names of the services, e.g. ``service_name(arm_pb2, "ArmService")``.
+    service_names: list[str]
+    #: Called in order at shutdown (after the server stopped).
+    on_stop: list[Callable[[], None]] = field(default_factory=list)
+
+
+def service_name(pb2_module: ModuleType, service: str) -> str:
+    """Full name (``eyegrasp.v1.ArmService``) of a service of a generated module."""
+    return str(pb2_module.DESCRIPTOR.services_by_name[service].full_name)
+
+
+class Health:
+    """gRPC health for one server: every registered service name and "" together."""
+
+    def __init__(self) -> None:
+        self.servicer = health.HealthServicer(experimental_non_blocking=True)
+        self._names: list[str] = [""]
+        self._serving = False
+        self._lock = threading.Lock()
+        self._publish()
+
+    def add_names(self, names: Sequence[str]) -> None:
+        with self._lock:
+            self._names.extend(n for n in names if n not in self._names)
+        self._publish()
+
+    @property
+    def serving(self) -> bool:
+        return self._serving
+
+    def set_serving(self, serving: bool) -> None:
+        """SERVING when the backend is ready, NOT_SERVING when it is not."""
+        with self._lock:
+            changed = serving != self._serving
+            self._serving = serving
+        if changed:
+            log.info("health -> %s", "SERVING" if serving else "NOT_SERVING")
+        self._publish()
+
+    def shutdown(self) -> None:
+        with self._lock:
+            self._serving = False
+        self.servicer.enter_graceful_shutdown()
+
+    def _publish(self) -> None:
+        status = (
+            health_pb2.HealthCheckResponse.SERVING
+            if self._serving
+            else health_pb2.HealthCheckResponse.NOT_SERVING
+        )
+        for n in list(self._names):
+            self.servicer.set(n, status)
+
+
+_QUIET_PREFIXES = ("/grpc.health.v1.Health/", "/grpc.reflection.")
+
+
+def _map_exception(exc: BaseException, context: grpc.ServicerContext, method: str) -> None:
+    """Abort ``context`` with the status the exception maps to (raises)."""
+    if isinstance(exc, EyegraspError):
+        code = getattr(grpc.StatusCode, exc.code, grpc.StatusCode.INTERNAL)
+        context.abort(code, str(exc))
+    log.error("%s raised an unexpected %s", method, type(exc).__name__, exc_info=exc)
+    context.abort(grpc.StatusCode.INTERNAL, f"internal error: {type(exc).__name__}: {exc}")
+
+
+def _already_aborted(context: grpc.ServicerContext) -> bool:
+    try:
+        code = context.code()  # type: ignore[attr-defined]
+    except AttributeError:  # pragma: no cover - old grpcio
+        return False
+    return code not in (None, grpc.StatusCode.OK)
+
+
+class _Interceptor(grpc.ServerInterceptor):  # type: ignore[misc]
+    """Maps exceptions to status codes and logs one line per call."""
+
+    def intercept_service(
+        self,
+        continuation: Callable[[grpc.HandlerCallDetails], grpc.RpcMethodHandler | None],
+        handler_call_details: grpc.HandlerCallDetails,
+    ) -> grpc.RpcMethodHandler | None:
+        handler = continuation(handler_call_details)
+        if handler is None:
+            return None
+        method: str = handler_call_details.method
+        level = logging.DEBUG if method.startswith(_QUIET_PREFIXES) else logging.INFO
+
+        def finish(context: grpc.ServicerContext, t0: float, exc: BaseException | None) -> None:
+            ms = (time.perf_counter() - t0) * 1e3
+            if exc is None:
+                log.log(level, "%s OK %.2f ms", method, ms)
+            else:
+                code = exc.code if isinstance(exc, EyegraspError) else "INTERNAL"
+                if _already_aborted(context):
+                    code = str(context.code()).removeprefix("StatusCode.")  # type: ignore[attr-defined]
+                log.log(level, "%s %s %.2f ms: %s", method, code, ms, exc)
+
+        def wrap_unary(fn: Callable[[Any, grpc.ServicerContext], Any]) -> Callable[..., Any]:
+            def wrapped(request: Any, context: grpc.ServicerContext) -> Any:
+                t0 = time.perf_counter()
+                try:
+                    response = fn(request, context)
+                except Exception as exc:
+                    finish(context, t0, exc)
+                    if _already_aborted(context):
+                        raise
+                    _map_exception(exc, context, method)
+                    raise
+                finish(context, t0, None)
+                return response
+
+            return wrapped
+
+        def wrap_stream(fn: Callable[[Any, grpc.ServicerContext], Iterator[Any]]) -> Callable[..., Any]:
+            def wrapped(request: Any, context: grpc.ServicerContext) -> Iterator[Any]:
+                t0 = time.perf_counter()
+                try:
+                    yield from fn(request, context)
+                except Exception as exc:
+                    finish(context, t0, exc)
+                    if _already_aborted(context):
+                        raise
+                    _map_exception(exc, context, method)
+                    raise
+                finish(context, t0, None)
+
+            return wrapped
+
+        h = handler
+        if h.unary_unary:
+            return grpc.unary_unary_rpc_method_handler(
+                wrap_unary(h.unary_unary), h.request_deserializer, h.response_serializer)
+        if h.unary_stream:
+            return grpc.unary_stream_rpc_method_handler(
+                wrap_stream(h.unary_stream), h.request_deserializer, h.response_serializer)
+        if h.stream_unary:
+            return grpc.stream_unary_rpc_method_handler(
+                wrap_unary(h.stream_unary), h.request_deserializer, h.response_serializer)
+        if h.stream_stream:
+            return grpc.stream_stream_rpc_method_handler(
+                wrap_stream(h.stream_stream), h.request_deserializer, h.response_serializer)
+        return h  # pragma: no cover
+
+
+def _is_loopback(host: str) -> bool:
+    host = host.strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _read(path: str) -> bytes:
+    try:
+        return Path(path).read_bytes()
+    except OSError as e:
+        raise ConfigError(f"cannot read TLS file {path}: {e}") from e
+
+
+def _server_credentials(tls: TLSConfig) -> grpc.ServerCredentials:
+    return grpc.ssl_server_credentials(
+        [(_read(tls.key_file), _read(tls.cert_file))],
+        root_certificates=_read(tls.ca_file) if tls.ca_file else None,
+        require_client_auth=tls.require_client_auth,
+    )
+
+
+def _message_options(grpc_cfg: GrpcConfig) -> list[tuple[str, int]]:
+    limit = grpc_cfg.max_message_mb * 1024 * 1024
+    return [("grpc.max_receive_message_length", limit), ("grpc.max_send_message_length", limit)]
+
+
+def create_server(
+    address: str,
+    bundle: Bundle,
+    *,
+    health_reporter: Health | None = None,
+    tls: TLSConfig | None = None,
+    grpc_config: GrpcConfig | None = None,
+) -> tuple[grpc.Server, int, Health]:
+    """Build and start a server for ``bundle`` on ``address`` ("host:port", port 0 = any).
+
+    Returns (server, bound port, health). Health is NOT_SERVING until the caller
+    (or the backend) calls ``health.set_serving(True)``.
+    """
+    from concurrent import futures
+
+    grpc_config = grpc_config or GrpcConfig()
+    host, _, port_s = address.rpartition(":")
+    if not host or not port_s.isdigit():
+        raise ConfigError(f"address must be HOST:PORT, got {address!r}")
+    if tls is None and not _is_loopback(host) and not grpc_config.allow_plaintext_remote:
+        raise ConfigError(
+            f"refusing to bind {address} without TLS: configure [tls] (server certificate), "
+            "or set [grpc] allow_plaintext_remote = true to accept plaintext on a network"
+        )
+    server = grpc.server(
+        futures.ThreadPoolExecutor(max_workers=grpc_config.max_workers, thread_name_prefix="grpc"),
+        interceptors=[_Interceptor()],
+        options=_message_options(grpc_config),
+    )
+    hr = health_reporter or Health()
+    for add_fn, servicer in bundle.servicers:
+        add_fn(servicer, server)
+    health_pb2_grpc.add_HealthServicer_to_server(hr.servicer, server)
+    hr.add_names(bundle.service_names)
+    reflection.enable_server_reflection(
+        [*bundle.service_names, health.SERVICE_NAME, reflection.SERVICE_NAME], server
+    )
+    if tls is None:
+        port = server.add_insecure_port(address)
+    else:
+        port = server.add_secure_port(address, _server_credentials(tls))
+    if port == 0:
+        raise ConfigError(f"could not bind {address} (in use?)")
+    server.start()
+    return server, port, hr
+
+
+def channel(address: str, cell: CellConfig | None = None) -> grpc.Channel:
+    """A client channel to ``address`` using the cell's TLS settings, if any."""
+    grpc_cfg = cell.grpc if cell else GrpcConfig()
+    options: list[tuple[str, Any]] = list(_message_options(grpc_cfg))
+    tls = cell.tls if cell else None
+    if tls is None:
+        return grpc.insecure_channel(address, options=options)
+    if tls.server_name_override:
+        options.append(("grpc.ssl_target_name_override", tls.server_name_override))
+    creds = grpc.ssl_channel_credentials(
+        root_certificates=_read(tls.ca_file) if tls.ca_file else None,
+        private_key=_read(tls.client_key_file) if tls.client_key_file else None,
+        certificate_chain=_read(tls.client_cert_file) if tls.client_cert_file else None,
+    )
+    return grpc.secure_channel(address, creds, options=options)
+
+
+def wait_for_serving(address: str, *, timeout: float = 10.0, cell: CellConfig | None = None,
+                     service: str = "") -> bool:
+    """Block until the health of ``address`` reports SERVING (Watch stream, no polling)."""
+    deadline = time.monotonic() + timeout
+    with channel(address, cell) as ch:
+        stub = health_pb2_grpc.HealthStub(ch)
+        while time.monotonic() < deadline:
+            try:
+                for resp in stub.Watch(health_pb2.HealthCheckRequest(service=service),
+                                       timeout=max(0.05, deadline - time.monotonic())):
+                    if resp.status == health_pb2.HealthCheckResponse.SERVING:
+                        return True
+            except grpc.RpcError as e:
+                if e.code() == grpc.StatusCode.DEADLINE_EXCEEDED:
+                    return False
+                # UNAVAILABLE while the server is not up yet: wait for the channel.
+                try:
+                    grpc.channel_ready_future(ch).result(timeout=max(0.05, deadline - time.monotonic()))
+                except grpc.FutureTimeoutError:
+                    return False
+    return False
+
+
+@dataclass
+class ServiceContext:
+    """What a service's ``build`` function gets."""
+
+    name: str
+    cell: CellConfig
+    config: ServiceConfig
+    health: Health
+    _zenoh: Any = None
+    _zenoh_lock: threading.Lock = field(default_factory=threading.Lock)
+    _on_stop: list[Callable[[], None]] = field(default_factory=list)
+
+    def options(self, cls: type[T]) -> T:
+        """The ``[services.<name>.options]`` table parsed strictly into ``cls``."""
+        where = f"{self.cell.path or 'config'}: [services.{self.name}.options]"
+        return parse_options(cls, self.config.options, where=where)
+
+    def address_of(self, service: str) -> str:
+        return self.cell.address_of(service)
+
+    def channel_to(self, service: str) -> grpc.Channel:
+        return channel(self.cell.address_of(service), self.cell)
+
+    def zenoh(self) -> Any:
+        """This process's Zenoh session (opened on first use, closed at shutdown)."""
+        with self._zenoh_lock:
+            if self._zenoh is None:
+                from eyegrasp.zenoh_session import open_session
+
+                self._zenoh = open_session(self.cell.zenoh, self.name)
+            return self._zenoh
+
+    def close(self) -> None:
+        for fn in self._on_stop:
+            try:
+                fn()
+            except Exception:  # noqa: BLE001 - shutdown must go on
+                log.exception("error during shutdown")
+        if self._zenoh is not None:
+            self._zenoh.close()
+            self._zenoh = None
+
+
+def make_context(name: str, cell: CellConfig, **overrides: Any) -> ServiceContext:
+    """A context for service ``name`` of ``cell`` (overrides: address, backend, options)."""
+    svc = cell.service(name)
+    if overrides:
+        svc = dataclasses.replace(svc, **overrides)
+    return ServiceContext(name=name, cell=cell, config=svc, health=Health())
+
+
+def serve(ctx: ServiceContext, build: Callable[[ServiceContext], Bundle]) -> tuple[grpc.Server, int, Bundle]:
+    """Build the service of ``ctx`` and start its server; returns (server, port, bundle)."""
+    bundle = build(ctx)
+    server, port, _ = create_server(
+        ctx.config.address, bundle, health_reporter=ctx.health, tls=ctx.cell.tls,
+        grpc_config=ctx.cell.grpc,
+    )
+    ctx._on_stop[:0] = bundle.on_stop
+    return server, port, bundle
+
+
+def main_for(name: str, build: Callable[[ServiceContext], Bundle], argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``python -m services.<name>``; returns the exit code."""
+    parser = argparse.ArgumentParser(prog=f"python -m services.{name}",
+                                     description=f"eyegrasp {name} service")
+    parser.add_argument("--config", help="cell config TOML (default: $EYEGRASP_CONFIG or configs/sim_cell.toml)")
+    parser.add_argument("--address", help="override HOST:PORT (port 0 = any free port)")
+    parser.add_argument("--backend", help="override the backend")
+    parser.add_argument("--log-level", default="INFO")
+    parser.add_argument("--threads", type=int, default=1, help="numpy/torch threads (default 1)")
+    parser.add_argument("--grace", type=float, default=3.0, help="seconds to drain calls on SIGTERM")
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=args.log_level.upper(), stream=sys.stderr,
+        format=f"%(asctime)s {name} %(levelname)s %(name)s: %(message)s",
+    )
+    from eyegrasp.runtime import limit_threads
+
+    limit_threads(args.threads)
+    try:
+        cell = load_config(args.config)
+        overrides = {k: v for k, v in (("address", args.address), ("backend", args.backend)) if v}
+        ctx = make_context(name, cell, **overrides)
+        server, port, _ = serve(ctx, build)
+    except EyegraspError as e:
+        log.error("cannot start %s: %s", name, e)
+        return 2
+    host = ctx.config.address.rpartition(":")[0]
+    # One parseable line on stdout: tests and supervisors that bound port 0 read it.
+    print(f"eyegrasp {name} listening on {host}:{port} backend={ctx.config.backend}", flush=True)
+    log.info("serving %s on %s:%d (backend %s)", name, host, port, ctx.config.backend)
+
+    stopping = threading.Event()
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        if stopping.is_set():
+            return
+        stopping.set()
+        log.info("received %s, stopping", signal.Signals(signum).name)
+        ctx.health.shutdown()
+        threading.Thread(target=server.stop, args=(args.grace,), daemon=True).start()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    server.wait_for_termination()
+    ctx.close()
+    log.info("stopped")
+    return 0
