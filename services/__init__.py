@@ -1,0 +1,1 @@
+"""The eyegrasp services: `python -m services.<name>` starts one."""
