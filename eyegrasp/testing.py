@@ -1,0 +1,212 @@
+"""Test support shared by every service's tests.
+
+The property-based fuzz harness: point it at a running server and a service
+descriptor, and it sends every RPC generated garbage (NaN, infinities, huge and
+empty values, random bytes, wrong lengths, nested junk) plus undecodable raw
+bytes, asserting each call ends with a clean status (never INTERNAL/UNKNOWN,
+i.e. an unhandled exception, and never a hang past the deadline)::
+
+    from eyegrasp.testing import fuzz_service
+    fuzz_service(channel, arm_pb2.DESCRIPTOR.services_by_name["ArmService"], max_examples=25)
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import grpc
+from google.protobuf import descriptor as _d
+from google.protobuf import message_factory
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+#: Status codes a service may answer garbage with.
+CLEAN_CODES = frozenset({
+    grpc.StatusCode.OK,
+    grpc.StatusCode.INVALID_ARGUMENT,
+    grpc.StatusCode.FAILED_PRECONDITION,
+    grpc.StatusCode.NOT_FOUND,
+    grpc.StatusCode.OUT_OF_RANGE,
+    grpc.StatusCode.RESOURCE_EXHAUSTED,
+    grpc.StatusCode.UNIMPLEMENTED,
+    grpc.StatusCode.UNAVAILABLE,
+    grpc.StatusCode.ABORTED,
+    grpc.StatusCode.ALREADY_EXISTS,
+})
+
+_FD = _d.FieldDescriptor
+
+_floats = st.one_of(
+    st.sampled_from([0.0, -0.0, 1.0, -1.0, math.nan, math.inf, -math.inf, 1e308, -1e308, 1e-320]),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.floats(min_value=-10, max_value=10),
+)
+_int32 = st.one_of(st.sampled_from([0, 1, -1, 2**31 - 1, -(2**31)]), st.integers(-(2**31), 2**31 - 1))
+_uint32 = st.one_of(st.sampled_from([0, 1, 3, 3000, 2**32 - 1]), st.integers(0, 2**32 - 1))
+_int64 = st.integers(-(2**63), 2**63 - 1)
+_uint64 = st.integers(0, 2**64 - 1)
+_strings = st.one_of(
+    st.sampled_from(["", "bottle", "ball", "five_finger", "../../etc/passwd", "x" * 5000, "\x00", "nan"]),
+    st.text(max_size=40),
+)
+_bytes = st.one_of(st.sampled_from([b"", b"\x00" * 12, b"\xff" * 7]), st.binary(max_size=4096))
+
+
+def _scalar(field: _d.FieldDescriptor) -> st.SearchStrategy[Any]:
+    t = field.type
+    if t in (_FD.TYPE_DOUBLE, _FD.TYPE_FLOAT):
+        if t == _FD.TYPE_FLOAT:
+            return _floats.filter(lambda v: not math.isfinite(v) or abs(v) < 3e38)
+        return _floats
+    if t in (_FD.TYPE_INT32, _FD.TYPE_SINT32, _FD.TYPE_SFIXED32):
+        return _int32
+    if t in (_FD.TYPE_UINT32, _FD.TYPE_FIXED32):
+        return _uint32
+    if t in (_FD.TYPE_INT64, _FD.TYPE_SINT64, _FD.TYPE_SFIXED64):
+        return _int64
+    if t in (_FD.TYPE_UINT64, _FD.TYPE_FIXED64):
+        return _uint64
+    if t == _FD.TYPE_BOOL:
+        return st.booleans()
+    if t == _FD.TYPE_STRING:
+        return _strings
+    if t == _FD.TYPE_BYTES:
+        return _bytes
+    if t == _FD.TYPE_ENUM:
+        values = [v.number for v in field.enum_type.values]
+        return st.one_of(st.sampled_from(values), st.integers(-5, 100))
+    raise TypeError(f"unsupported field type {t}")  # pragma: no cover
+
+
+def message_strategy(desc: _d.Descriptor, depth: int = 3) -> st.SearchStrategy[Any]:
+    """Hypothesis strategy of (mostly garbage) messages of type ``desc``."""
+    cls = message_factory.GetMessageClass(desc)
+
+    def build(draw: Callable[[st.SearchStrategy[Any]], Any]) -> Any:
+        msg = cls()
+        for field in desc.fields:
+            if not draw(st.booleans()):
+                continue
+            repeated = field.is_repeated
+            if field.type == _FD.TYPE_MESSAGE:
+                if field.message_type.GetOptions().map_entry or depth <= 0:
+                    continue
+                sub = message_strategy(field.message_type, depth - 1)
+                if repeated:
+                    for item in draw(st.lists(sub, max_size=3)):
+                        getattr(msg, field.name).add().CopyFrom(item)
+                else:
+                    getattr(msg, field.name).CopyFrom(draw(sub))
+            elif repeated:
+                n = draw(st.sampled_from([0, 1, 2, 5, 6, 7, 50]))
+                getattr(msg, field.name).extend(draw(st.lists(_scalar(field), min_size=n, max_size=n)))
+            else:
+                setattr(msg, field.name, draw(_scalar(field)))
+        return msg
+
+    return st.composite(lambda draw: build(draw))()
+
+
+def _method_path(method: _d.MethodDescriptor) -> str:
+    return f"/{method.containing_service.full_name}/{method.name}"
+
+
+def call_raw(channel: grpc.Channel, method: _d.MethodDescriptor, payloads: Iterable[bytes],
+             timeout: float) -> grpc.StatusCode:
+    """Call ``method`` with serialised request(s); return the final status code.
+
+    Server-streaming calls read at most two responses, then cancel.
+    """
+    path = _method_path(method)
+    ident: Callable[[bytes], bytes] = lambda b: b  # noqa: E731
+    payloads = list(payloads)
+    try:
+        if not method.client_streaming and not method.server_streaming:
+            channel.unary_unary(path, request_serializer=ident, response_deserializer=ident)(
+                payloads[0], timeout=timeout)
+        elif not method.client_streaming:
+            call = channel.unary_stream(path, request_serializer=ident, response_deserializer=ident)(
+                payloads[0], timeout=timeout)
+            return _drain(call)
+        elif not method.server_streaming:
+            channel.stream_unary(path, request_serializer=ident, response_deserializer=ident)(
+                iter(payloads), timeout=timeout)
+        else:
+            call = channel.stream_stream(path, request_serializer=ident, response_deserializer=ident)(
+                iter(payloads), timeout=timeout)
+            return _drain(call)
+    except grpc.RpcError as e:
+        return e.code()  # type: ignore[no-any-return]
+    return grpc.StatusCode.OK
+
+
+def _drain(call: Any) -> grpc.StatusCode:
+    try:
+        for i, _ in enumerate(call):
+            if i >= 1:
+                call.cancel()
+                return grpc.StatusCode.OK
+    except grpc.RpcError as e:
+        code = e.code()
+        return grpc.StatusCode.OK if code == grpc.StatusCode.CANCELLED else code  # type: ignore[no-any-return]
+    return grpc.StatusCode.OK
+
+
+def fuzz_service(
+    channel: grpc.Channel,
+    service: _d.ServiceDescriptor,
+    *,
+    max_examples: int = 25,
+    timeout: float = 5.0,
+    skip: Iterable[str] = (),
+    clean_codes: frozenset[grpc.StatusCode] = CLEAN_CODES,
+    after_each: Callable[[], None] | None = None,
+) -> dict[str, set[grpc.StatusCode]]:
+    """Fuzz every RPC of ``service`` over ``channel``; returns the codes seen per method.
+
+    Raises AssertionError naming the method and the offending request when a call
+    ends in INTERNAL/UNKNOWN (an unhandled exception) or DEADLINE_EXCEEDED (a hang).
+    ``after_each`` runs after every call (e.g. to clear a protective stop).
+    """
+    seen: dict[str, set[grpc.StatusCode]] = {}
+    skip = set(skip)
+    lock = threading.Lock()
+    for method in service.methods:
+        if method.name in skip:
+            continue
+        strategy = message_strategy(method.input_type)
+        n_msgs = st.integers(1, 3) if method.client_streaming else st.just(1)
+
+        check = _make_check(channel, method, strategy, n_msgs, timeout, seen, lock, after_each,
+                            clean_codes, max_examples)
+        check()
+        # Undecodable bytes: the server must answer, not crash or hang. grpc itself
+        # reports a request it cannot deserialise as INTERNAL, which is clean here.
+        code = call_raw(channel, method, [b"\xff\xff\xff\xff\x0f garbage"], timeout)
+        assert code != grpc.StatusCode.DEADLINE_EXCEEDED, f"{_method_path(method)} hung on raw garbage"
+        seen.setdefault(method.name, set()).add(code)
+    return seen
+
+
+def _make_check(channel: grpc.Channel, method: _d.MethodDescriptor, strategy: Any, n_msgs: Any,
+                timeout: float, seen: dict[str, set[grpc.StatusCode]], lock: threading.Lock,
+                after_each: Callable[[], None] | None, clean_codes: frozenset[grpc.StatusCode],
+                max_examples: int) -> Callable[[], None]:
+    @settings(max_examples=max_examples, deadline=None, database=None, derandomize=True,
+              suppress_health_check=list(HealthCheck))
+    @given(msgs=st.lists(strategy, min_size=1, max_size=3), n=n_msgs)
+    def check(msgs: list[Any], n: int) -> None:
+        payloads = [m.SerializeToString() for m in msgs[:n]]
+        code = call_raw(channel, method, payloads, timeout)
+        with lock:
+            seen.setdefault(method.name, set()).add(code)
+        if after_each:
+            after_each()
+        assert code in clean_codes, (
+            f"{_method_path(method)} answered {code} to {[str(m)[:300] for m in msgs[:n]]}"
+        )
+
+    return check  # type: ignore[no-any-return]
