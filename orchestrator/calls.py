@@ -1,0 +1,160 @@
+"""Call handles: what every ``Cell`` method returns.
+
+A handler of the state machine never blocks inside a service call: it *starts* a call
+(which already carries its own deadline), and the machine *polls* it with ``wait`` until
+the state's deadline and *cancels* it when the state times out. A ``Call`` is the small
+interface that makes this uniform over gRPC futures and scripted fakes:
+
+- ``wait(timeout) -> bool``  block at most ``timeout`` seconds; True when finished;
+- ``result()``               the converted value, or raises ``CallError``;
+- ``cancel()``               best effort (a cancelled arm motion stops the arm, see arm.proto);
+- ``name``, ``started``, ``finished``  for per-call timing (orchestration overhead).
+
+No module here imports grpc: ``grpc_cell`` adapts ``grpc.Future`` to this interface.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, Generic, Protocol, TypeVar
+
+T = TypeVar("T")
+T_co = TypeVar("T_co", covariant=True)
+
+Clock = Callable[[], float]
+
+
+class CallError(RuntimeError):
+    """A call finished with an error.
+
+    ``code`` is the gRPC status name ("UNAVAILABLE", "DEADLINE_EXCEEDED",
+    "INVALID_ARGUMENT", "FAILED_PRECONDITION", "CANCELLED", ...) or "INTERNAL" for
+    anything else; ``call`` names the call, e.g. "arm.MoveJ".
+    """
+
+    def __init__(self, call: str, code: str, message: str) -> None:
+        super().__init__(f"{call}: {code}: {message}")
+        self.call = call
+        self.code = code
+        self.message = message
+
+
+class Call(Protocol[T_co]):
+    name: str
+    started: float
+    finished: float | None
+
+    def wait(self, timeout: float) -> bool: ...
+
+    def result(self) -> T_co: ...
+
+    def cancel(self) -> None: ...
+
+
+class FutureCall(Generic[T]):
+    """Adapts anything with ``add_done_callback``/``result``/``cancel`` (a ``grpc.Future``
+    or a ``concurrent.futures.Future``) to ``Call``; ``convert`` maps the raw response,
+    ``map_error`` maps an exception to ``CallError``."""
+
+    def __init__(
+        self,
+        name: str,
+        future: Any,
+        convert: Callable[[Any], T],
+        map_error: Callable[[str, BaseException], CallError],
+        clock: Clock = time.monotonic,
+    ) -> None:
+        self.name = name
+        self.started = clock()
+        self.finished: float | None = None
+        self._future = future
+        self._convert = convert
+        self._map_error = map_error
+        self._clock = clock
+        self._event = threading.Event()
+        future.add_done_callback(self._on_done)
+
+    def _on_done(self, _future: Any) -> None:
+        self.finished = self._clock()
+        self._event.set()
+
+    def wait(self, timeout: float) -> bool:
+        return self._event.wait(max(0.0, timeout))
+
+    def result(self) -> T:
+        if not self._event.is_set():
+            raise RuntimeError(f"{self.name}: result() before the call finished")
+        try:
+            raw = self._future.result()
+        except BaseException as exc:  # grpc.RpcError, CancelledError, ...
+            raise self._map_error(self.name, exc) from exc
+        return self._convert(raw)
+
+    def cancel(self) -> None:
+        self._future.cancel()
+
+
+class DoneCall(Generic[T]):
+    """A call that has already finished (with a value or a ``CallError``)."""
+
+    def __init__(self, name: str, value: T | None = None, error: CallError | None = None,
+                 clock: Clock = time.monotonic) -> None:
+        self.name = name
+        self.started = clock()
+        self.finished: float | None = self.started
+        self._value = value
+        self._error = error
+
+    def wait(self, timeout: float) -> bool:
+        return True
+
+    def result(self) -> T:
+        if self._error is not None:
+            raise self._error
+        return self._value  # type: ignore[return-value]
+
+    def cancel(self) -> None:
+        return None
+
+
+class FunctionCall(Generic[T]):
+    """Runs ``fn`` on a daemon thread (for local work that may take a while: in-process
+    backends, IK). Cancelling only marks the call; the function runs to its end."""
+
+    def __init__(self, name: str, fn: Callable[[], T], clock: Clock = time.monotonic) -> None:
+        self.name = name
+        self.started = clock()
+        self.finished: float | None = None
+        self._clock = clock
+        self._event = threading.Event()
+        self._value: T | None = None
+        self._error: BaseException | None = None
+        self._cancelled = False
+        threading.Thread(target=self._run, args=(fn,), daemon=True, name=name).start()
+
+    def _run(self, fn: Callable[[], T]) -> None:
+        try:
+            self._value = fn()
+        except BaseException as exc:
+            self._error = exc
+        self.finished = self._clock()
+        self._event.set()
+
+    def wait(self, timeout: float) -> bool:
+        return self._event.wait(max(0.0, timeout))
+
+    def result(self) -> T:
+        if not self._event.is_set():
+            raise RuntimeError(f"{self.name}: result() before the call finished")
+        if self._cancelled:
+            raise CallError(self.name, "CANCELLED", "cancelled")
+        if isinstance(self._error, CallError):
+            raise self._error
+        if self._error is not None:
+            raise CallError(self.name, "INTERNAL", repr(self._error)) from self._error
+        return self._value  # type: ignore[return-value]
+
+    def cancel(self) -> None:
+        self._cancelled = True

@@ -1,0 +1,168 @@
+"""The ``Cell`` interface the state machine talks to, and the plain data crossing it.
+
+A ``Cell`` bundles the arm, gripper, perception, predictor and (in simulation) the sim
+judge/oracle. Every method *starts* a call that carries its own deadline (``timeout``
+seconds) and returns a ``Call`` handle (``orchestrator.calls``); nothing here blocks.
+Implementations: ``orchestrator.grpc_cell.GrpcCell`` (the services' gRPC contracts,
+in-process or across processes) and the scripted fakes of the tests.
+
+Values are numpy arrays and frozen dataclasses, never protos, so the machine does not
+depend on grpc. Joint vectors are (6,) float64, UR order, rad; poses are 4x4 ``T_a_b``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from orchestrator.calls import Call
+
+OBJECT_CLASSES = ("bottle", "bowl", "ball", "other")
+HANDS = ("five_finger", "two_finger")
+MODEL_KINDS = ("default", "cnn", "min_pnet", "obb")
+
+# Catalogue objects of the sim and the class each one counts as (paper, Table 6:
+# the spray bottle counts as a bottle, the sock ball and the doll as sports balls).
+CATALOGUE_CLASS = {
+    "bottle": "bottle",
+    "bowl": "bowl",
+    "ball": "ball",
+    "spray_bottle": "bottle",
+    "sock_ball": "ball",
+    "doll": "ball",
+}
+TRAINING_OBJECTS = ("bottle", "bowl", "ball")
+UNSEEN_OBJECTS = ("spray_bottle", "sock_ball", "doll")
+
+
+def check_joints(q: object, what: str) -> np.ndarray:
+    """(6,) finite float64 copy of ``q`` or ``ValueError`` naming ``what``."""
+    arr = np.asarray(q, dtype=np.float64).reshape(-1)
+    if arr.shape != (6,):
+        raise ValueError(f"{what}: expected 6 joint angles, got {arr.shape[0]}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what}: joint angles must be finite, got {arr.tolist()}")
+    return arr.copy()
+
+
+@dataclass(frozen=True)
+class CellPoses:
+    """Fixed poses and mounting of the cell for the current trial."""
+
+    home: np.ndarray
+    observe: np.ndarray  # camera ~45 deg to the table (paper, Figure 24)
+    place: np.ndarray  # above the place area
+    T_flange_tcp: np.ndarray
+    table_height: float  # base frame z of the table top, m
+    hand: str
+    workspace_min: np.ndarray = field(default_factory=lambda: np.full(3, -np.inf))
+    workspace_max: np.ndarray = field(default_factory=lambda: np.full(3, np.inf))
+
+
+@dataclass(frozen=True)
+class Motion:
+    reached: bool
+    reason: str
+    duration: float  # controller time, s (sim time for the sim)
+    q: np.ndarray  # joints after the motion
+
+
+@dataclass(frozen=True)
+class GripperReading:
+    holding: bool
+    position: float  # 0 open .. 1 closed
+    fault: str = ""
+
+
+@dataclass(frozen=True)
+class CloudReading:
+    cloud_id: str
+    xyz: np.ndarray  # (N, 3) float32, base frame
+    object_class: str
+    centroid: np.ndarray  # (3,)
+    raw_points: int
+    score: float = 1.0
+
+
+@dataclass(frozen=True)
+class GraspProposal:
+    """A grasp from a grasp source. ``ok``/``reasons`` are the source's own validation
+    (the predictor's ``Validation``; the oracle is always ok)."""
+
+    grasp: np.ndarray  # (6,) grasp joints
+    source: str  # e.g. "min_pnet/bottle/two_finger@ab12" or "oracle:top-down"
+    ok: bool = True
+    reasons: tuple[str, ...] = ()
+    tcp: np.ndarray | None = None  # T_base_tcp of the grasp, when known
+    pregrasp: np.ndarray | None = None  # (6,), when the source plans it
+    close_force: float = 0.0  # fraction of max, 0 = default
+    inference_time: float = 0.0
+
+
+@dataclass(frozen=True)
+class JudgeReading:
+    grasp_success: bool
+    place_success: bool
+    max_lift: float
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """One trial: which object, hand and grasp source, and the scene seed."""
+
+    index: int
+    seed: int
+    object: str  # catalogue name
+    hand: str  # "five_finger" | "two_finger"
+    model: str = "default"  # "oracle" or a predictor model kind
+    depth_noise: bool = False
+    distractors: int = 0
+
+    def __post_init__(self) -> None:
+        if self.object not in CATALOGUE_CLASS:
+            raise ValueError(
+                f"unknown object {self.object!r}; known: {', '.join(CATALOGUE_CLASS)}")
+        if self.hand not in HANDS:
+            raise ValueError(f"unknown hand {self.hand!r}; known: {', '.join(HANDS)}")
+        if self.model != "oracle" and self.model not in MODEL_KINDS:
+            raise ValueError(
+                f"unknown model {self.model!r}; known: oracle, {', '.join(MODEL_KINDS)}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+
+    @property
+    def object_class(self) -> str:
+        return CATALOGUE_CLASS[self.object]
+
+
+class Cell(Protocol):
+    """What the state machine needs from a cell. Every method starts a call with a
+    deadline of ``timeout`` seconds and returns its handle."""
+
+    def reset(self, spec: TrialSpec, *, timeout: float) -> Call[CellPoses]: ...
+
+    def move_j(self, q: np.ndarray, *, timeout: float) -> Call[Motion]: ...
+
+    def move_l(self, T_base_tcp: np.ndarray, *, timeout: float) -> Call[Motion]: ...
+
+    def stop_arm(self, *, timeout: float) -> Call[np.ndarray]: ...
+
+    def gripper_open(self, *, timeout: float) -> Call[GripperReading]: ...
+
+    def gripper_close(self, force: float, *, timeout: float) -> Call[GripperReading]: ...
+
+    def gripper_state(self, *, timeout: float) -> Call[GripperReading]: ...
+
+    def capture(self, object_class: str, *, timeout: float) -> Call[CloudReading]: ...
+
+    def predict(self, cloud: CloudReading, object_class: str, hand: str, model: str,
+                current: np.ndarray | None, *, timeout: float) -> Call[GraspProposal]: ...
+
+    def plan_grasp(self, *, timeout: float) -> Call[GraspProposal]: ...
+
+    def judge(self, *, timeout: float) -> Call[JudgeReading]: ...
+
+    def overview(self, *, timeout: float) -> Call[np.ndarray]: ...

@@ -1,0 +1,403 @@
+"""The pick-and-place state machine (DESIGN.md, "Data flow of one pick").
+
+States and the ONE transition table are below. Every active state has a timeout; its
+handler only starts calls on the ``Cell`` (each with a deadline no later than the
+state's), yields them to the machine, which polls them until the state deadline and
+cancels them when it passes. Outcomes of a state are triggers:
+
+- ``ok``       go on to the next state of the sequence;
+- ``fail``     the task failed for a task reason (nothing detected, grasp rejected by
+               validation, object not held, ...) -> FAILED, the cell is fine;
+- ``error``    a call failed (service down, bad reply) or a motion was not completed
+               -> FAULT;
+- ``timeout``  the state's deadline passed -> FAULT.
+
+Entering FAULT stops the arm (``ArmService.Stop``). FAILED, FAULT and DONE are
+terminal; firing any trigger there (or an unknown pair anywhere) raises
+``InvalidTransition``. The observe pose puts the camera at about 45 deg to the table
+(paper, section 5.3, Figure 24); grasp joints come from a pluggable grasp source
+(predictor network, paper sections 3.1-3.5, or the sim oracle) and are executed with
+MoveJ as in the paper (section 5.2: "the arm is moved using the MoveJ command").
+"""
+
+from __future__ import annotations
+
+import enum
+import inspect
+import logging
+import time
+from collections.abc import Callable, Generator, Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+from orchestrator.calls import Call, CallError, Clock
+from orchestrator.cell import Cell, CellPoses, CloudReading, GraspProposal, GripperReading, Motion
+from orchestrator.grasping import GraspTargets, OracleSource, PredictorSource, plan_targets, tcp_of
+
+log = logging.getLogger(__name__)
+
+
+class State(enum.Enum):
+    HOME = "home"
+    OBSERVE = "observe"
+    CAPTURE = "capture"
+    PREDICT = "predict"
+    VALIDATE = "validate"
+    APPROACH = "approach"
+    GRASP = "grasp"
+    CLOSE = "close"
+    LIFT = "lift"
+    VERIFY_HOLD = "verify_hold"
+    TRANSPORT = "transport"
+    RELEASE = "release"
+    RETREAT = "retreat"
+    DONE = "done"
+    FAILED = "failed"
+    FAULT = "fault"
+
+
+class Trigger(enum.Enum):
+    OK = "ok"
+    FAIL = "fail"
+    ERROR = "error"
+    TIMEOUT = "timeout"
+
+
+S, T = State, Trigger
+_ACTIVE = (S.HOME, S.OBSERVE, S.CAPTURE, S.PREDICT, S.VALIDATE, S.APPROACH, S.GRASP,
+           S.CLOSE, S.LIFT, S.VERIFY_HOLD, S.TRANSPORT, S.RELEASE, S.RETREAT)
+TERMINAL = frozenset({S.DONE, S.FAILED, S.FAULT})
+
+# The transition table: (state, trigger) -> next state. Every active state goes on
+# with ok, to FAILED with fail, and to FAULT with error or timeout; nothing leaves a
+# terminal state.
+TRANSITIONS: Mapping[tuple[State, Trigger], State] = MappingProxyType({
+    (S.HOME, T.OK): S.OBSERVE,
+    (S.OBSERVE, T.OK): S.CAPTURE,
+    (S.CAPTURE, T.OK): S.PREDICT,
+    (S.PREDICT, T.OK): S.VALIDATE,
+    (S.VALIDATE, T.OK): S.APPROACH,
+    (S.APPROACH, T.OK): S.GRASP,
+    (S.GRASP, T.OK): S.CLOSE,
+    (S.CLOSE, T.OK): S.LIFT,
+    (S.LIFT, T.OK): S.VERIFY_HOLD,
+    (S.VERIFY_HOLD, T.OK): S.TRANSPORT,
+    (S.TRANSPORT, T.OK): S.RELEASE,
+    (S.RELEASE, T.OK): S.RETREAT,
+    (S.RETREAT, T.OK): S.DONE,
+    **{(s, T.FAIL): S.FAILED for s in _ACTIVE},
+    **{(s, T.ERROR): S.FAULT for s in _ACTIVE},
+    **{(s, T.TIMEOUT): S.FAULT for s in _ACTIVE},
+})
+
+# Default per-state timeouts, s (wall clock). Motions in the sim run faster than real
+# time; on hardware at full speed the longest move (observe -> place) takes ~6 s.
+DEFAULT_TIMEOUTS: Mapping[State, float] = MappingProxyType({
+    S.HOME: 30.0, S.OBSERVE: 20.0, S.CAPTURE: 15.0, S.PREDICT: 10.0, S.VALIDATE: 5.0,
+    S.APPROACH: 20.0, S.GRASP: 15.0, S.CLOSE: 10.0, S.LIFT: 15.0, S.VERIFY_HOLD: 5.0,
+    S.TRANSPORT: 20.0, S.RELEASE: 10.0, S.RETREAT: 30.0,
+})
+
+
+class InvalidTransition(RuntimeError):
+    """A trigger that the transition table does not allow in the current state."""
+
+
+class Fail(Exception):
+    """Raised by a handler: the task failed (-> FAILED)."""
+
+
+class Fault(Exception):
+    """Raised by a handler: the equipment misbehaved (-> FAULT)."""
+
+
+@dataclass(frozen=True)
+class MachineOptions:
+    timeouts: Mapping[State, float] = field(default_factory=lambda: DEFAULT_TIMEOUTS)
+    backoff: float = 0.10  # pre-grasp distance along the approach axis, m
+    lift: float = 0.15  # lift height, m (success needs >= 0.10 m)
+    retreat: float = 0.10  # rise above the place pose after release, m
+    min_clearance: float = 0.005  # TCP above the table at the grasp, m
+    close_force: float = 0.0  # fraction of max grip force; 0 = the grasp source's / default
+    stop_timeout: float = 3.0  # deadline of the Stop issued on FAULT, s
+
+    def __post_init__(self) -> None:
+        missing = [s.name for s in _ACTIVE if s not in self.timeouts]
+        if missing:
+            raise ValueError(f"timeouts missing for states: {', '.join(missing)}")
+        bad = {s.name: v for s, v in self.timeouts.items() if not (v > 0 and np.isfinite(v))}
+        if bad:
+            raise ValueError(f"timeouts must be finite and > 0 s, got {bad}")
+        for name in ("backoff", "lift", "retreat", "stop_timeout"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not 0.0 <= self.close_force <= 1.0:
+            raise ValueError(f"close_force must be in [0, 1], got {self.close_force}")
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    state: str
+    started: float  # s since the trial started
+    duration: float
+    trigger: str
+    reason: str
+
+
+@dataclass(frozen=True)
+class CallRecord:
+    name: str
+    state: str
+    duration: float  # wall time from start to completion (or to the cancel), s
+    status: str  # "OK", a gRPC code name, "TIMEOUT"
+
+
+@dataclass
+class MachineOutcome:
+    final: State
+    failed_state: State | None
+    reason: str
+    steps: list[StepRecord] = field(default_factory=list)
+    calls: list[CallRecord] = field(default_factory=list)
+    proposal: GraspProposal | None = None
+    holding: bool | None = None
+    arm_stopped: bool | None = None  # set when the machine entered FAULT
+    wall: float = 0.0
+
+    @property
+    def completed(self) -> bool:
+        return self.final is State.DONE
+
+    @property
+    def call_time(self) -> float:
+        return sum(c.duration for c in self.calls)
+
+
+Handler = Callable[[], "Generator[Call[Any], Any, None] | None"]
+
+
+class Machine:
+    """One pick-and-place trial on ``cell``. Single use: ``run()`` once."""
+
+    def __init__(self, cell: Cell, poses: CellPoses, object_class: str, hand: str,
+                 source: PredictorSource | OracleSource, options: MachineOptions | None = None,
+                 clock: Clock = time.monotonic) -> None:
+        self.cell = cell
+        self.poses = poses
+        self.object_class = object_class
+        self.hand = hand
+        self.source = source
+        self.options = options or MachineOptions()
+        self.clock = clock
+        self.state = State.HOME
+        self.q: np.ndarray | None = None
+        self.cloud: CloudReading | None = None
+        self.proposal: GraspProposal | None = None
+        self.targets: GraspTargets | None = None
+        self.holding: bool | None = None
+        self._deadline = 0.0
+        self._t0 = 0.0
+        self._calls: list[CallRecord] = []
+        self._handlers: dict[State, Handler] = {
+            S.HOME: self._home, S.OBSERVE: self._observe, S.CAPTURE: self._capture,
+            S.PREDICT: self._predict, S.VALIDATE: self._validate, S.APPROACH: self._approach,
+            S.GRASP: self._grasp, S.CLOSE: self._close, S.LIFT: self._lift,
+            S.VERIFY_HOLD: self._verify_hold, S.TRANSPORT: self._transport,
+            S.RELEASE: self._release, S.RETREAT: self._retreat,
+        }
+
+    # --- the table ----------------------------------------------------------------
+    def fire(self, trigger: Trigger) -> State:
+        """Applies ``trigger``; raises ``InvalidTransition`` when the table has no entry."""
+        nxt = TRANSITIONS.get((self.state, trigger))
+        if nxt is None:
+            raise InvalidTransition(f"trigger {trigger.value!r} is not allowed in state "
+                                    f"{self.state.name}")
+        self.state = nxt
+        return nxt
+
+    # --- the runner ---------------------------------------------------------------
+    def remaining(self) -> float:
+        """Seconds left before the current state's deadline (the calls' deadlines)."""
+        return max(0.0, self._deadline - self.clock())
+
+    def run(self) -> MachineOutcome:
+        if self.state is not State.HOME or self._t0:
+            raise InvalidTransition("a Machine runs one trial; create a new one")
+        self._t0 = self.clock()
+        steps: list[StepRecord] = []
+        failed_state: State | None = None
+        reason = ""
+        while self.state not in TERMINAL:
+            state = self.state
+            started = self.clock()
+            self._deadline = started + self.options.timeouts[state]
+            try:
+                trigger, why = self._run_state(state)
+            except BaseException:  # KeyboardInterrupt/SystemExit: stop the arm, re-raise
+                self._stop_arm()
+                raise
+            steps.append(StepRecord(state.value, started - self._t0, self.clock() - started,
+                                    trigger.value, why))
+            if trigger is not Trigger.OK:
+                failed_state, reason = state, why
+            self.fire(trigger)
+        outcome = MachineOutcome(final=self.state, failed_state=failed_state, reason=reason,
+                                 steps=steps, calls=self._calls, proposal=self.proposal,
+                                 holding=self.holding)
+        if self.state is State.FAULT:
+            outcome.arm_stopped = self._stop_arm()
+        outcome.wall = self.clock() - self._t0
+        return outcome
+
+    def _run_state(self, state: State) -> tuple[Trigger, str]:
+        gen = self._handlers[state]()
+        if not inspect.isgenerator(gen):
+            return Trigger.OK, ""
+        try:
+            call = next(gen)
+            while True:
+                if not call.wait(self.remaining()):
+                    call.cancel()
+                    self._record(call, state, "TIMEOUT")
+                    gen.close()
+                    timeout = self.options.timeouts[state]
+                    return Trigger.TIMEOUT, (f"{call.name} not finished within the "
+                                             f"{timeout:g} s timeout of {state.name}")
+                try:
+                    value = call.result()
+                except CallError as err:
+                    self._record(call, state, err.code)
+                    call = gen.throw(err)
+                else:
+                    self._record(call, state, "OK")
+                    call = gen.send(value)
+        except StopIteration:
+            return Trigger.OK, ""
+        except Fail as exc:
+            return Trigger.FAIL, str(exc)
+        except Fault as exc:
+            return Trigger.ERROR, str(exc)
+        except CallError as exc:
+            return Trigger.ERROR, str(exc)
+        except Exception as exc:  # a bug or a bad value from a cell: fault, keep the series
+            log.exception("unexpected error in state %s", state.name)
+            return Trigger.ERROR, f"internal error in {state.name}: {exc!r}"
+
+    def _record(self, call: Call[Any], state: State, status: str) -> None:
+        end = call.finished if call.finished is not None else self.clock()
+        self._calls.append(CallRecord(call.name, state.value, max(0.0, end - call.started),
+                                      status))
+
+    def _stop_arm(self) -> bool:
+        """Best-effort Stop with its own deadline; True when the arm confirmed it."""
+        timeout = self.options.stop_timeout
+        try:
+            call = self.cell.stop_arm(timeout=timeout)
+        except Exception:
+            log.exception("could not start the arm stop")
+            return False
+        try:
+            if not call.wait(timeout):
+                call.cancel()
+                self._record(call, State.FAULT, "TIMEOUT")
+                return False
+            call.result()
+        except CallError as err:
+            self._record(call, State.FAULT, err.code)
+            return False
+        self._record(call, State.FAULT, "OK")
+        return True
+
+    # --- handlers: start calls, look at results, raise Fail/Fault -------------------
+    def _motion(self, motion: Motion, what: str, *, task: bool = False) -> None:
+        self.q = motion.q
+        if not motion.reached:
+            msg = f"{what} not reached: {motion.reason or 'no reason given'}"
+            raise Fail(msg) if task else Fault(msg)
+
+    def _home(self) -> Generator[Call[Any], Any, None]:
+        g: GripperReading = yield self.cell.gripper_open(timeout=self.remaining())
+        if g.fault:
+            raise Fault(f"gripper fault: {g.fault}")
+        m: Motion = yield self.cell.move_j(self.poses.home, timeout=self.remaining())
+        self._motion(m, "home pose")
+
+    def _observe(self) -> Generator[Call[Any], Any, None]:
+        m: Motion = yield self.cell.move_j(self.poses.observe, timeout=self.remaining())
+        self._motion(m, "observe pose")
+
+    def _capture(self) -> Generator[Call[Any], Any, None]:
+        try:
+            self.cloud = yield self.cell.capture(self.object_class, timeout=self.remaining())
+        except CallError as err:
+            if err.code in ("FAILED_PRECONDITION", "NOT_FOUND"):
+                raise Fail(f"no usable {self.object_class} cloud: {err.message}") from err
+            raise
+
+    def _predict(self) -> Generator[Call[Any], Any, None]:
+        assert self.cloud is not None
+        self.proposal = yield self.source.propose(self.cell, self.cloud, self.object_class,
+                                                  self.hand, self.q, timeout=self.remaining())
+
+    def _validate(self) -> None:
+        p = self.proposal
+        assert p is not None
+        if not p.ok:
+            raise Fail(f"{p.source} rejected its grasp: {'; '.join(p.reasons) or 'invalid'}")
+        targets, why = plan_targets(
+            p.grasp, self.poses.T_flange_tcp, table_height=self.poses.table_height,
+            backoff=self.options.backoff, lift=self.options.lift,
+            min_clearance=self.options.min_clearance, pregrasp_q=p.pregrasp,
+            workspace_min=self.poses.workspace_min, workspace_max=self.poses.workspace_max)
+        if targets is None:
+            raise Fail(f"grasp from {p.source} is not executable: {why}")
+        self.targets = targets
+
+    def _approach(self) -> Generator[Call[Any], Any, None]:
+        assert self.targets is not None
+        m: Motion = yield self.cell.move_j(self.targets.pregrasp, timeout=self.remaining())
+        self._motion(m, "pre-grasp")
+
+    def _grasp(self) -> Generator[Call[Any], Any, None]:
+        assert self.targets is not None
+        m: Motion = yield self.cell.move_j(self.targets.grasp, timeout=self.remaining())
+        self._motion(m, "grasp pose", task=True)
+
+    def _close(self) -> Generator[Call[Any], Any, None]:
+        force = self.options.close_force or (self.proposal.close_force if self.proposal else 0)
+        g: GripperReading = yield self.cell.gripper_close(force, timeout=self.remaining())
+        if g.fault:
+            raise Fault(f"gripper fault: {g.fault}")
+
+    def _lift(self) -> Generator[Call[Any], Any, None]:
+        assert self.targets is not None
+        m: Motion = yield self.cell.move_l(self.targets.T_lift, timeout=self.remaining())
+        self._motion(m, "lift", task=True)
+
+    def _verify_hold(self) -> Generator[Call[Any], Any, None]:
+        g: GripperReading = yield self.cell.gripper_state(timeout=self.remaining())
+        self.holding = g.holding
+        if not g.holding:
+            raise Fail(f"object not held after the lift (gripper at {g.position:.2f})")
+
+    def _transport(self) -> Generator[Call[Any], Any, None]:
+        m: Motion = yield self.cell.move_j(self.poses.place, timeout=self.remaining())
+        self._motion(m, "place pose")
+
+    def _release(self) -> Generator[Call[Any], Any, None]:
+        g: GripperReading = yield self.cell.gripper_open(timeout=self.remaining())
+        if g.fault:
+            raise Fault(f"gripper fault: {g.fault}")
+
+    def _retreat(self) -> Generator[Call[Any], Any, None]:
+        q = self.q if self.q is not None else self.poses.place
+        T_up = tcp_of(q, self.poses.T_flange_tcp)
+        T_up[2, 3] += self.options.retreat
+        m: Motion = yield self.cell.move_l(T_up, timeout=self.remaining())
+        self._motion(m, "retreat")
+        m = yield self.cell.move_j(self.poses.home, timeout=self.remaining())
+        self._motion(m, "home pose")

@@ -1,0 +1,341 @@
+"""State machine with scripted fakes: every transition, every timeout, every fault."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from orch_scripted import GRASP_Q, T_FLANGE_TCP, FakeClock, ScriptedCell, poses
+
+from orchestrator.calls import CallError
+from orchestrator.cell import GripperReading, Motion
+from orchestrator.grasping import OracleSource, PredictorSource, plan_targets, tcp_of
+from orchestrator.machine import (DEFAULT_TIMEOUTS, TERMINAL, TRANSITIONS, InvalidTransition,
+                                  Machine, MachineOptions, State, Trigger)
+
+ACTIVE = [s for s in State if s not in TERMINAL]
+SEQUENCE = ACTIVE + [State.DONE]
+
+# The calls each active state makes on a successful pick (oracle source).
+CALLS_BY_STATE = {
+    State.HOME: ["gripper_open", "move_j"],
+    State.OBSERVE: ["move_j"],
+    State.CAPTURE: ["capture"],
+    State.PREDICT: ["plan_grasp"],
+    State.VALIDATE: [],
+    State.APPROACH: ["move_j"],
+    State.GRASP: ["move_j"],
+    State.CLOSE: ["gripper_close"],
+    State.LIFT: ["move_l"],
+    State.VERIFY_HOLD: ["gripper_state"],
+    State.TRANSPORT: ["move_j"],
+    State.RELEASE: ["gripper_open"],
+    State.RETREAT: ["move_l", "move_j"],
+}
+CALLING_STATES = [s for s in ACTIVE if CALLS_BY_STATE[s]]
+
+
+def make(source=None, options=None, cell=None):  # noqa: ANN001, ANN201
+    cell = cell or ScriptedCell()
+    m = Machine(cell, poses(), "bottle", "two_finger", source or OracleSource(),
+                options or MachineOptions(), clock=cell.clock)
+    cell.state_of = lambda: m.state
+    return cell, m
+
+
+# --- the table ----------------------------------------------------------------------
+
+def test_table_is_the_documented_sequence() -> None:
+    for a, b in zip(SEQUENCE, SEQUENCE[1:], strict=False):
+        assert TRANSITIONS[(a, Trigger.OK)] is b
+    for s in ACTIVE:
+        assert TRANSITIONS[(s, Trigger.FAIL)] is State.FAILED
+        assert TRANSITIONS[(s, Trigger.ERROR)] is State.FAULT
+        assert TRANSITIONS[(s, Trigger.TIMEOUT)] is State.FAULT
+    assert len(TRANSITIONS) == 4 * len(ACTIVE)
+    assert set(DEFAULT_TIMEOUTS) == set(ACTIVE)
+
+
+@pytest.mark.parametrize("terminal", sorted(TERMINAL, key=lambda s: s.value))
+@pytest.mark.parametrize("trigger", list(Trigger))
+def test_invalid_trigger_raises_and_keeps_state(terminal: State, trigger: Trigger) -> None:
+    _, m = make()
+    m.state = terminal
+    with pytest.raises(InvalidTransition, match=terminal.name):
+        m.fire(trigger)
+    assert m.state is terminal
+
+
+def test_fire_follows_the_table() -> None:
+    _, m = make()
+    for expected in SEQUENCE[1:]:
+        assert m.fire(Trigger.OK) is expected
+    assert m.state is State.DONE
+
+
+# --- a full pick ----------------------------------------------------------------------
+
+def test_successful_pick_visits_every_state_in_order() -> None:
+    cell, m = make()
+    out = m.run()
+    assert out.final is State.DONE and out.completed
+    assert out.failed_state is None and out.reason == ""
+    assert [s.state for s in out.steps] == [s.value for s in ACTIVE]
+    assert all(s.trigger == "ok" for s in out.steps)
+    expected = [c for s in ACTIVE for c in CALLS_BY_STATE[s]]
+    assert cell.methods() == expected
+    assert [i.state for i in cell.issued] == [s for s in ACTIVE for _ in CALLS_BY_STATE[s]]
+    assert out.arm_stopped is None and out.holding is True
+    # per-call timing: each scripted call takes 0.05 s on the fake clock
+    assert len(out.calls) == len(expected)
+    assert out.call_time == pytest.approx(0.05 * len(expected))
+    assert out.wall == pytest.approx(out.call_time)
+
+
+def test_motion_targets() -> None:
+    cell, m = make()
+    m.run()
+    moves = [i for i in cell.issued if i.method in ("move_j", "move_l")]
+    p = poses()
+    np.testing.assert_allclose(moves[0].args[0], p.home)
+    np.testing.assert_allclose(moves[1].args[0], p.observe)
+    targets, _ = plan_targets(GRASP_Q, T_FLANGE_TCP, table_height=0.0, backoff=0.10,
+                              lift=0.15, min_clearance=0.005)
+    np.testing.assert_allclose(moves[2].args[0], targets.pregrasp)
+    np.testing.assert_allclose(moves[3].args[0], GRASP_Q)
+    T_lift = moves[4].args[0]
+    T_grasp = tcp_of(GRASP_Q, T_FLANGE_TCP)
+    np.testing.assert_allclose(T_lift[:3, :3], T_grasp[:3, :3], atol=1e-12)
+    np.testing.assert_allclose(T_lift[:3, 3] - T_grasp[:3, 3], [0, 0, 0.15], atol=1e-12)
+    np.testing.assert_allclose(moves[5].args[0], p.place)
+    np.testing.assert_allclose(moves[7].args[0], p.home)
+
+
+def test_every_call_deadline_is_within_its_state_timeout() -> None:
+    cell, m = make()
+    m.run()
+    for issued in cell.issued:
+        assert 0 < issued.timeout <= DEFAULT_TIMEOUTS[issued.state]
+    # the second call of a state gets what the first left over
+    home = [i for i in cell.issued if i.state is State.HOME]
+    assert home[1].timeout == pytest.approx(DEFAULT_TIMEOUTS[State.HOME] - 0.05)
+
+
+def test_predictor_source_calls_predict_with_the_model_kind() -> None:
+    cell, m = make(source=PredictorSource("min_pnet"))
+    out = m.run()
+    assert out.completed
+    pred = [i for i in cell.issued if i.method == "predict"]
+    assert len(pred) == 1 and "plan_grasp" not in cell.methods()
+    _cloud, cls, hand, model = pred[0].args
+    assert (cls, hand, model) == ("bottle", "two_finger", "min_pnet")
+
+
+def test_run_is_single_use() -> None:
+    _, m = make()
+    m.run()
+    with pytest.raises(InvalidTransition):
+        m.run()
+
+
+# --- timeouts -------------------------------------------------------------------------
+
+@pytest.mark.parametrize("state", CALLING_STATES, ids=lambda s: s.name)
+def test_timeout_in_every_state_faults_and_stops_the_arm(state: State) -> None:
+    cell, m = make()
+    method = CALLS_BY_STATE[state][-1]
+    cell.on(state, method, hang=True)
+    out = m.run()
+    assert out.final is State.FAULT
+    assert out.failed_state is state
+    assert out.steps[-1].trigger == "timeout"
+    assert f"timeout of {state.name}" in out.reason
+    hung = [i for i in cell.issued if i.state is state and i.method == method][-1]
+    assert hung.call.cancelled
+    assert out.steps[-1].duration == pytest.approx(DEFAULT_TIMEOUTS[state])
+    assert cell.methods()[-1] == "stop_arm" and out.arm_stopped is True
+    assert any(c.status == "TIMEOUT" for c in out.calls)
+
+
+def test_slow_but_finished_call_is_not_a_timeout() -> None:
+    cell, m = make()
+    cell.on(State.TRANSPORT, "move_j", duration=DEFAULT_TIMEOUTS[State.TRANSPORT] - 0.01)
+    assert m.run().completed
+
+
+def test_two_calls_share_the_state_timeout() -> None:
+    cell, m = make()
+    half = DEFAULT_TIMEOUTS[State.RETREAT] * 0.6
+    cell.on(State.RETREAT, "move_l", duration=half)
+    cell.on(State.RETREAT, "move_j", duration=half)  # 1.2 x the timeout in total
+    out = m.run()
+    assert out.final is State.FAULT and out.failed_state is State.RETREAT
+
+
+def test_custom_timeouts_are_used() -> None:
+    timeouts = {**DEFAULT_TIMEOUTS, State.CAPTURE: 0.5}
+    cell, m = make(options=MachineOptions(timeouts=timeouts))
+    cell.on(State.CAPTURE, "capture", duration=0.6)
+    out = m.run()
+    assert out.failed_state is State.CAPTURE and "0.5 s timeout" in out.reason
+
+
+# --- errors and faults ----------------------------------------------------------------
+
+@pytest.mark.parametrize("state", CALLING_STATES, ids=lambda s: s.name)
+def test_unavailable_service_in_every_state_faults(state: State) -> None:
+    cell, m = make()
+    method = CALLS_BY_STATE[state][0]
+    cell.on(state, method, error=CallError(f"x.{method}", "UNAVAILABLE", "connection refused"))
+    out = m.run()
+    assert out.final is State.FAULT and out.failed_state is state
+    assert "UNAVAILABLE" in out.reason and "connection refused" in out.reason
+    assert out.steps[-1].trigger == "error"
+    assert cell.methods()[-1] == "stop_arm" and out.arm_stopped is True
+
+
+@pytest.mark.parametrize("state,method", [
+    (State.HOME, "move_j"), (State.OBSERVE, "move_j"), (State.APPROACH, "move_j"),
+    (State.TRANSPORT, "move_j"), (State.RETREAT, "move_l")])
+def test_motion_not_reached_is_a_fault(state: State, method: str) -> None:
+    cell, m = make()
+    cell.on(state, method, value=Motion(False, "protective stop", 0.3, np.zeros(6)))
+    out = m.run()
+    assert out.final is State.FAULT and out.failed_state is state
+    assert "protective stop" in out.reason
+
+
+@pytest.mark.parametrize("state,method", [
+    (State.HOME, "gripper_open"), (State.CLOSE, "gripper_close"),
+    (State.RELEASE, "gripper_open")])
+def test_gripper_fault_is_a_fault(state: State, method: str) -> None:
+    cell, m = make()
+    cell.on(state, method, value=GripperReading(False, 0.0, fault="overcurrent"))
+    out = m.run()
+    assert out.final is State.FAULT and out.failed_state is state
+    assert "overcurrent" in out.reason
+
+
+def test_stop_that_fails_is_reported() -> None:
+    cell, m = make()
+    cell.on(State.OBSERVE, "move_j", error=CallError("arm.MoveJ", "UNAVAILABLE", "down"))
+    cell.on(None, "stop_arm", error=CallError("arm.Stop", "UNAVAILABLE", "down"))
+    out = m.run()
+    assert out.final is State.FAULT and out.arm_stopped is False
+
+
+def test_stop_that_hangs_is_bounded() -> None:
+    cell, m = make()
+    cell.on(State.LIFT, "move_l", error=CallError("arm.MoveL", "INTERNAL", "boom"))
+    cell.on(None, "stop_arm", hang=True)
+    t0 = cell.clock()
+    out = m.run()
+    assert out.arm_stopped is False
+    assert cell.issued[-1].call.cancelled
+    assert out.wall == pytest.approx(cell.clock() - t0)
+
+
+def test_interrupt_stops_the_arm_and_propagates() -> None:
+    cell, m = make()
+    cell.on(State.TRANSPORT, "move_j", interrupt=True)
+    with pytest.raises(KeyboardInterrupt):
+        m.run()
+    assert cell.methods()[-1] == "stop_arm"
+
+
+def test_unexpected_exception_in_a_cell_is_a_fault() -> None:
+    cell, m = make()
+
+    def boom(*_a, **_k):  # noqa: ANN002, ANN003, ANN202
+        raise ValueError("bad cloud")
+    cell.capture = boom  # type: ignore[method-assign]
+    out = m.run()
+    assert out.final is State.FAULT and out.failed_state is State.CAPTURE
+    assert "bad cloud" in out.reason
+
+
+# --- task failures --------------------------------------------------------------------
+
+def test_nothing_detected_fails_the_trial_without_fault() -> None:
+    cell, m = make()
+    cell.on(State.CAPTURE, "capture",
+            error=CallError("perception.Capture", "FAILED_PRECONDITION", "no bottle detected"))
+    out = m.run()
+    assert out.final is State.FAILED and out.failed_state is State.CAPTURE
+    assert "no bottle detected" in out.reason and out.steps[-1].trigger == "fail"
+    assert "stop_arm" not in cell.methods() and out.arm_stopped is None
+
+
+def test_rejected_prediction_fails_in_validate() -> None:
+    cell, m = make(source=PredictorSource("cnn"))
+    cell.grasp_ok = False
+    out = m.run()
+    assert out.final is State.FAILED and out.failed_state is State.VALIDATE
+    assert "fk_tcp_error" in out.reason
+    assert cell.methods()[-1] == "predict"  # nothing moved after the prediction
+
+
+@pytest.mark.parametrize("q,match", [
+    (GRASP_Q + np.array([0, 0.4, 0, 0, 0, 0]), "above the table"),
+    (np.array([0, -1.2, 1.6, -1.97, -1.57, 7.0]), "outside"),
+    (np.array([0, -1.2, np.nan, -1.97, -1.57, 0]), "finite"),
+])
+def test_unexecutable_grasp_fails_in_validate(q: np.ndarray, match: str) -> None:
+    cell, m = make()
+    cell.grasp_q = q
+    out = m.run()
+    assert out.final is State.FAILED and out.failed_state is State.VALIDATE
+    assert match in out.reason
+
+
+def test_grasp_outside_workspace_fails() -> None:
+    cell = ScriptedCell()
+    p = dataclasses.replace(poses(), workspace_min=np.array([0.0, -1, -1]),
+                            workspace_max=np.array([1.0, 1, 1]))
+    m = Machine(cell, p, "bottle", "two_finger", OracleSource(), clock=cell.clock)
+    out = m.run()
+    assert out.failed_state is State.VALIDATE and "workspace" in out.reason
+
+
+def test_grasp_pose_not_reached_is_a_task_failure() -> None:
+    cell, m = make()
+    cell.on(State.GRASP, "move_j", value=Motion(False, "contact", 0.4, GRASP_Q))
+    out = m.run()
+    assert out.final is State.FAILED and out.failed_state is State.GRASP
+
+
+def test_object_not_held_fails_in_verify_hold() -> None:
+    cell, m = make()
+    cell.on(State.VERIFY_HOLD, "gripper_state", value=GripperReading(False, 1.0))
+    out = m.run()
+    assert out.final is State.FAILED and out.failed_state is State.VERIFY_HOLD
+    assert out.holding is False and "not held" in out.reason
+    assert "move_j" not in cell.methods()[-2:]  # no transport
+
+
+def test_close_force_from_options_or_source() -> None:
+    cell, m = make(options=MachineOptions(close_force=0.7))
+    m.run()
+    assert [i.args for i in cell.issued if i.method == "gripper_close"] == [(0.7,)]
+
+
+# --- options ----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("kw,match", [
+    ({"timeouts": {State.HOME: 1.0}}, "missing"),
+    ({"timeouts": {**DEFAULT_TIMEOUTS, State.LIFT: 0.0}}, "LIFT"),
+    ({"timeouts": {**DEFAULT_TIMEOUTS, State.LIFT: float("inf")}}, "LIFT"),
+    ({"backoff": 0.0}, "backoff"),
+    ({"close_force": 1.5}, "close_force"),
+])
+def test_bad_options_raise(kw: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        MachineOptions(**kw)
+
+
+def test_fake_clock_is_injected() -> None:
+    clock = FakeClock()
+    cell, m = make(cell=ScriptedCell(clock))
+    out = m.run()
+    assert out.steps[0].started == 0.0 and out.steps[1].started == pytest.approx(0.1)
