@@ -254,10 +254,10 @@ class Machine:
         return outcome
 
     def _run_state(self, state: State) -> tuple[Trigger, str]:
-        gen = self._handlers[state]()
-        if not inspect.isgenerator(gen):
-            return Trigger.OK, ""
         try:
+            gen = self._handlers[state]()
+            if not inspect.isgenerator(gen):
+                return Trigger.OK, ""
             call = next(gen)
             while True:
                 if not call.wait(self.remaining()):

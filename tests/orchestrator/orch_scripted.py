@@ -151,7 +151,8 @@ class ScriptedCell:
     def _proposal(self) -> GraspProposal:
         return GraspProposal(grasp=self.grasp_q.copy(), source="fake", ok=self.grasp_ok,
                              reasons=() if self.grasp_ok else ("fk_tcp_error 0.2 m",),
-                             tcp=tcp_of(self.grasp_q, T_FLANGE_TCP))
+                             tcp=tcp_of(self.grasp_q, T_FLANGE_TCP)
+                             if np.all(np.isfinite(self.grasp_q)) else None)
 
     def predict(self, cloud, object_class, hand, model, current, *, timeout):  # noqa: ANN001, ANN201
         return self._issue("predict", timeout, self._proposal, cloud, object_class, hand, model)
