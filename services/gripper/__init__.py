@@ -1,0 +1,1 @@
+"""Gripper service: five-finger soft hand or two-finger gripper behind one contract."""

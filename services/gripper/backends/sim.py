@@ -1,0 +1,112 @@
+"""Sim backend: the hand of the MuJoCo cell, driven through ``SimService``.
+
+It is a client of the sim service exactly as a hardware driver is a client of its
+device: every call carries a deadline (``GripperOptions.io_timeout_s``, or the
+motion timeout for motions); UNAVAILABLE / DEADLINE_EXCEEDED from the sim become
+:class:`~eyegrasp.errors.Unavailable` here (health NOT_SERVING), the sim's own
+INVALID_ARGUMENT / FAILED_PRECONDITION pass through. The sim decides ``holding``
+the way the hardware does (stalled short of closed with force up) and reports it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import grpc
+
+from eyegrasp.errors import (
+    DeadlineExceeded,
+    EyegraspError,
+    FailedPrecondition,
+    InvalidArgument,
+    Unavailable,
+)
+from eyegrasp.v1 import gripper_pb2, sim_pb2, sim_pb2_grpc
+from services.gripper.core import Command, GripperBackend, GripperState, HandSpec
+from services.gripper.protoconv import state_from_proto
+
+_ACTIONS = {
+    "open": sim_pb2.SimGripperCommand.ACTION_OPEN,
+    "close": sim_pb2.SimGripperCommand.ACTION_CLOSE,
+    "move_to": sim_pb2.SimGripperCommand.ACTION_MOVE_TO,
+}
+
+
+def _default_channel(address: str) -> grpc.Channel:
+    try:
+        from eyegrasp.service import channel  # the cell's TLS settings
+    except ImportError:  # chassis not there yet: plain loopback channel
+        return grpc.insecure_channel(address)
+    return channel(address)
+
+
+class SimBackend(GripperBackend):
+    name = "sim"
+
+    def __init__(self, spec: HandSpec, address: str, *, io_timeout_s: float = 0.5,
+                 motion_timeout_s: float = 10.0,
+                 channel_factory: Callable[[str], grpc.Channel] | None = None,
+                 **kw: float) -> None:
+        super().__init__(spec, **kw)
+        self.address = address
+        self.io_timeout_s = io_timeout_s
+        self.motion_timeout_s = motion_timeout_s
+        self._channel_factory = channel_factory or _default_channel
+        self._channel: grpc.Channel | None = None
+        self._stub: sim_pb2_grpc.SimServiceStub | None = None
+
+    def _connect(self) -> None:
+        ch = self._channel_factory(self.address)
+        try:
+            grpc.channel_ready_future(ch).result(timeout=self.io_timeout_s)
+        except grpc.FutureTimeoutError:
+            ch.close()
+            raise Unavailable(f"sim service at {self.address} not reachable within "
+                              f"{self.io_timeout_s} s; start it (python -m services.sim)") from None
+        self._channel = ch
+        self._stub = sim_pb2_grpc.SimServiceStub(ch)
+        self._call("GetGripperState", gripper_pb2.GetGripperStateRequest(), self.io_timeout_s)
+
+    def _disconnect(self) -> None:
+        if self._channel is not None:
+            self._channel.close()
+        self._channel = None
+        self._stub = None
+
+    def _call(self, method: str, request: object, timeout: float) -> gripper_pb2.GripperState:
+        assert self._stub is not None
+        try:
+            return getattr(self._stub, method)(request, timeout=timeout)
+        except grpc.RpcError as e:
+            code, details = e.code(), e.details()
+            if code in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.CANCELLED):
+                self._mark_lost()
+                raise Unavailable(f"sim service at {self.address}: {details}") from None
+            if code == grpc.StatusCode.DEADLINE_EXCEEDED:
+                if method == "GetGripperState":
+                    self._mark_lost()
+                    raise Unavailable(f"sim service at {self.address} did not answer "
+                                      f"{method} within {timeout} s") from None
+                raise DeadlineExceeded(f"sim {method} did not finish within {timeout} s") from None
+            if code == grpc.StatusCode.INVALID_ARGUMENT:
+                raise InvalidArgument(f"sim rejected {method}: {details}") from None
+            if code == grpc.StatusCode.FAILED_PRECONDITION:
+                raise FailedPrecondition(f"sim refused {method}: {details}") from None
+            raise EyegraspError(f"sim {method} failed: {code.name}: {details}") from None
+
+    def _to_state(self, msg: gripper_pb2.GripperState) -> GripperState:
+        return state_from_proto(msg, default_kind=self.spec.kind, default_model=self.spec.model)
+
+    def _execute(self, cmd: Command, timeout: float | None) -> GripperState:
+        current = self._to_state(self._call("GetGripperState", gripper_pb2.GetGripperStateRequest(),
+                                            self.io_timeout_s))
+        if current.fault:
+            raise FailedPrecondition(f"gripper fault: {current.fault}; clear the fault first")
+        req = sim_pb2.SimGripperCommand(action=_ACTIONS[cmd.action], position=cmd.position,
+                                        force=cmd.force, speed=cmd.speed)
+        limit = self.motion_timeout_s if timeout is None else min(timeout, self.motion_timeout_s)
+        return self._to_state(self._call("GripperCommand", req, limit))
+
+    def _read_state(self) -> GripperState:
+        return self._to_state(self._call("GetGripperState", gripper_pb2.GetGripperStateRequest(),
+                                         self.io_timeout_s))

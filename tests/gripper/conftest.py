@@ -1,0 +1,120 @@
+"""Rigs: one backend + whatever stands in for its device, behind a real gRPC server.
+
+A rig exposes the same fault-injection verbs for every backend so that one behavioural
+suite (test_behaviour.py) runs unchanged on all of them:
+``set_object(width)``, ``inject_fault()``, ``clear_fault()``, ``unplug()``, ``plug()``,
+``device_commands()`` (motion commands that reached the device).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Iterator
+
+import grpc
+import pytest
+
+from eyegrasp.service import Health, create_server
+from eyegrasp.v1 import common_pb2, gripper_pb2_grpc
+from services.gripper.backends import make_backend
+from services.gripper.core import GripperBackend
+from services.gripper.options import GripperOptions
+from services.gripper.server import make_bundle
+
+from .simfake import SimProcessStandIn
+
+TEST_OPTIONS = dict(health_period_s=0.05, io_timeout_s=0.3, motion_timeout_s=5.0,
+                    poll_period_s=0.005)
+
+
+@dataclasses.dataclass
+class Rig:
+    name: str
+    backend: GripperBackend
+    set_object: Callable[[float], None]
+    inject_fault: Callable[[], None]
+    clear_fault: Callable[[], None]
+    unplug: Callable[[], None]
+    plug: Callable[[], None]
+    device_commands: Callable[[], int]
+    teardown: Callable[[], None] = lambda: None
+    # Width that the hand stalls on (m) and the expected fault substring.
+    object_width: float = 0.0
+    fault_text: str = ""
+
+
+def _fake_rig(hand: str) -> Rig:
+    opts = GripperOptions(hand=hand, **TEST_OPTIONS)
+    b = make_backend("fake", opts)
+    width = 0.06 if hand == "two_finger" else 0.07
+    return Rig(
+        name=f"fake-{hand}", backend=b, set_object=b.set_object_width,
+        inject_fault=lambda: b.inject_fault("overcurrent"), clear_fault=b.clear_fault,
+        unplug=b.unplug, plug=b.plug, device_commands=lambda: len(b.commands),
+        object_width=width, fault_text="overcurrent",
+    )
+
+
+def _sim_rig(hand: str) -> Rig:
+    kind = (common_pb2.GRIPPER_KIND_TWO_FINGER if hand == "two_finger"
+            else common_pb2.GRIPPER_KIND_FIVE_FINGER)
+    standin = SimProcessStandIn(kind)
+    opts = GripperOptions(hand=hand, **TEST_OPTIONS)
+    b = make_backend("sim", opts, sim_address=standin.address)
+    sim = standin.sim
+
+    def set_object(w: float) -> None:
+        sim.contact = b.spec.closure_at_width(w)
+
+    def set_fault(text: str) -> None:
+        sim.fault = text
+
+    return Rig(
+        name=f"sim-{hand}", backend=b, set_object=set_object,
+        inject_fault=lambda: set_fault("finger tendon slack"), clear_fault=lambda: set_fault(""),
+        unplug=standin.stop, plug=standin.start, device_commands=lambda: len(sim.commands),
+        teardown=standin.stop, object_width=0.06 if hand == "two_finger" else 0.07,
+        fault_text="tendon",
+    )
+
+
+RIG_FACTORIES: dict[str, Callable[[], Rig]] = {
+    "fake-five": lambda: _fake_rig("five_finger"),
+    "fake-two": lambda: _fake_rig("two_finger"),
+    "sim-five": lambda: _sim_rig("five_finger"),
+    "sim-two": lambda: _sim_rig("two_finger"),
+}
+
+
+def register_rig(name: str, factory: Callable[[], Rig]) -> None:
+    RIG_FACTORIES[name] = factory
+
+
+@dataclasses.dataclass
+class Served:
+    rig: Rig
+    stub: gripper_pb2_grpc.GripperServiceStub
+    channel: grpc.Channel
+    health: Health
+    port: int
+
+
+def serve_rig(rig: Rig, options: GripperOptions | None = None) -> Iterator[Served]:
+    opts = options or GripperOptions(hand=rig.backend.kind, **TEST_OPTIONS)
+    health = Health()
+    bundle, _, _ = make_bundle(rig.backend, health, opts)
+    server, port, _ = create_server("127.0.0.1:0", bundle, health_reporter=health)
+    ch = grpc.insecure_channel(f"127.0.0.1:{port}")
+    try:
+        yield Served(rig, gripper_pb2_grpc.GripperServiceStub(ch), ch, health, port)
+    finally:
+        ch.close()
+        server.stop(grace=None).wait()
+        for fn in bundle.on_stop:
+            fn()
+        rig.teardown()
+
+
+@pytest.fixture
+def fake_served() -> Iterator[Served]:
+    yield from serve_rig(_fake_rig("two_finger"))

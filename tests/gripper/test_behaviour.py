@@ -1,0 +1,170 @@
+"""One behavioural suite, every backend, through a real gRPC server on port 0.
+
+open / close on an object / close on nothing / fault / disconnect -> UNAVAILABLE and
+health NOT_SERVING / reconnect -> SERVING / bad input -> INVALID_ARGUMENT with nothing
+moving / state stream.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+
+import grpc
+import pytest
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+from eyegrasp.v1 import common_pb2, gripper_pb2
+
+from .conftest import RIG_FACTORIES, Served, serve_rig
+
+TOL = 0.03  # closure; device fakes quantise (2F-85: 1/255, qbSoftHand ticks, XEG 0.01 mm)
+APERTURE_TOL = 0.002  # m
+T = 10.0  # RPC deadline, s
+
+
+@pytest.fixture(params=sorted(RIG_FACTORIES))
+def served(request: pytest.FixtureRequest) -> Iterator[Served]:
+    yield from serve_rig(RIG_FACTORIES[request.param]())
+
+
+def _health(s: Served) -> int:
+    stub = health_pb2_grpc.HealthStub(s.channel)
+    return stub.Check(health_pb2.HealthCheckRequest(service="eyegrasp.v1.GripperService"),
+                      timeout=T).status
+
+
+def _code(fn, *a, **kw) -> grpc.StatusCode:
+    with pytest.raises(grpc.RpcError) as ei:
+        fn(*a, **kw)
+    return ei.value.code()
+
+
+def test_starts_serving_and_reports_its_hand(served: Served) -> None:
+    assert _health(served) == health_pb2.HealthCheckResponse.SERVING
+    st = served.stub.GetState(gripper_pb2.GetGripperStateRequest(), timeout=T)
+    want = (common_pb2.GRIPPER_KIND_TWO_FINGER if served.rig.backend.kind == "two_finger"
+            else common_pb2.GRIPPER_KIND_FIVE_FINGER)
+    assert st.kind == want
+    assert st.backend == served.rig.backend.name
+    assert st.model and st.fault == ""
+
+
+def test_close_on_nothing_then_open(served: Served) -> None:
+    st = served.stub.Close(gripper_pb2.CloseRequest(force=0.5, speed=1.0), timeout=T)
+    assert st.position >= 1 - TOL, st
+    assert not st.holding and not st.moving
+    st = served.stub.Open(gripper_pb2.OpenRequest(speed=1.0), timeout=T)
+    assert st.position <= TOL, st
+    assert not st.holding and not st.moving
+    spec = served.rig.backend.spec
+    if spec.has_aperture:
+        assert math.isclose(st.aperture, spec.aperture_min + spec.stroke_m, abs_tol=APERTURE_TOL)
+
+
+def test_close_on_object_holds_it(served: Served) -> None:
+    rig = served.rig
+    rig.set_object(rig.object_width)
+    st = served.stub.Close(gripper_pb2.CloseRequest(force=0.8, speed=1.0), timeout=T)
+    assert st.holding, st
+    assert not st.moving
+    assert st.position < 1 - TOL
+    expected = rig.backend.spec.closure_at_width(rig.object_width)
+    assert math.isclose(st.position, expected, abs_tol=TOL), (st.position, expected)
+    if rig.backend.spec.has_aperture:
+        assert math.isclose(st.aperture, rig.object_width, abs_tol=APERTURE_TOL)
+    # GetState agrees, and opening releases it.
+    again = served.stub.GetState(gripper_pb2.GetGripperStateRequest(), timeout=T)
+    assert again.holding and math.isclose(again.position, st.position, abs_tol=TOL)
+    st = served.stub.Open(gripper_pb2.OpenRequest(), timeout=T)
+    assert not st.holding and st.position <= TOL
+
+
+def test_move_to(served: Served) -> None:
+    st = served.stub.MoveTo(gripper_pb2.MoveToRequest(position=0.4, speed=1.0), timeout=T)
+    assert math.isclose(st.position, 0.4, abs_tol=TOL), st
+    assert not st.holding
+
+
+def test_fault_is_reported_and_refuses_motion(served: Served) -> None:
+    rig = served.rig
+    before = rig.device_commands()
+    rig.inject_fault()
+    st = served.stub.GetState(gripper_pb2.GetGripperStateRequest(), timeout=T)
+    assert rig.fault_text in st.fault.lower(), st.fault
+    code = _code(served.stub.Close, gripper_pb2.CloseRequest(), timeout=T)
+    assert code == grpc.StatusCode.FAILED_PRECONDITION
+    assert rig.device_commands() == before
+    rig.clear_fault()
+    st = served.stub.Close(gripper_pb2.CloseRequest(speed=1.0), timeout=T)
+    assert st.fault == "" and st.position >= 1 - TOL
+
+
+def test_disconnect_unavailable_then_reconnect(served: Served) -> None:
+    rig = served.rig
+    assert _health(served) == health_pb2.HealthCheckResponse.SERVING
+    rig.unplug()
+    assert _code(served.stub.GetState, gripper_pb2.GetGripperStateRequest(),
+                 timeout=T) == grpc.StatusCode.UNAVAILABLE
+    assert _health(served) == health_pb2.HealthCheckResponse.NOT_SERVING
+    assert _code(served.stub.Close, gripper_pb2.CloseRequest(),
+                 timeout=T) == grpc.StatusCode.UNAVAILABLE
+    rig.plug()
+    st = served.stub.Close(gripper_pb2.CloseRequest(speed=1.0), timeout=T)
+    assert st.position >= 1 - TOL
+    assert _health(served) == health_pb2.HealthCheckResponse.SERVING
+
+
+def test_health_probe_notices_a_silent_drop_and_recovery(served: Served) -> None:
+    """No calls: the background probe alone flips health (watched, not slept on)."""
+    stub = health_pb2_grpc.HealthStub(served.channel)
+    req = health_pb2.HealthCheckRequest(service="eyegrasp.v1.GripperService")
+    S = health_pb2.HealthCheckResponse
+    watch = stub.Watch(req, timeout=T)
+    assert next(watch).status == S.SERVING
+    served.rig.unplug()
+    assert next(watch).status == S.NOT_SERVING
+    served.rig.plug()
+    assert next(watch).status == S.SERVING
+    watch.cancel()
+
+
+BAD = [
+    ("Close", gripper_pb2.CloseRequest(force=1.5)),
+    ("Close", gripper_pb2.CloseRequest(force=-0.1)),
+    ("Close", gripper_pb2.CloseRequest(speed=math.nan)),
+    ("Open", gripper_pb2.OpenRequest(speed=2.0)),
+    ("MoveTo", gripper_pb2.MoveToRequest(position=1.01)),
+    ("MoveTo", gripper_pb2.MoveToRequest(position=math.nan)),
+    ("MoveTo", gripper_pb2.MoveToRequest(position=0.5, force=math.inf)),
+]
+
+
+@pytest.mark.parametrize(("method", "request_msg"), BAD, ids=[f"{m}-{i}" for i, (m, _) in
+                                                                   enumerate(BAD)])
+def test_bad_input_is_rejected_and_nothing_moves(served: Served, method: str,
+                                                 request_msg) -> None:
+    served.stub.MoveTo(gripper_pb2.MoveToRequest(position=0.3, speed=1.0), timeout=T)
+    before_cmds = served.rig.device_commands()
+    before = served.stub.GetState(gripper_pb2.GetGripperStateRequest(), timeout=T)
+    with pytest.raises(grpc.RpcError) as ei:
+        getattr(served.stub, method)(request_msg, timeout=T)
+    assert ei.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    assert ei.value.details()  # says what is wrong
+    after = served.stub.GetState(gripper_pb2.GetGripperStateRequest(), timeout=T)
+    assert served.rig.device_commands() == before_cmds
+    assert math.isclose(after.position, before.position, abs_tol=1e-3)
+
+
+def test_state_stream(served: Served) -> None:
+    stream = served.stub.StreamState(gripper_pb2.StreamGripperStateRequest(rate_hz=200), timeout=T)
+    msgs = [next(stream) for _ in range(3)]
+    stream.cancel()
+    seqs = [m.header.seq for m in msgs]
+    assert seqs == sorted(seqs) and len(set(seqs)) == 3
+    assert all(m.backend == served.rig.backend.name for m in msgs)
+
+
+def test_stream_rejects_bad_rate(served: Served) -> None:
+    stream = served.stub.StreamState(gripper_pb2.StreamGripperStateRequest(rate_hz=-1), timeout=T)
+    assert _code(next, stream) == grpc.StatusCode.INVALID_ARGUMENT
