@@ -1,0 +1,139 @@
+"""Zenoh streams of the object clouds (and ROS 2 PointCloud2 for ROS users).
+
+Keys (``eyegrasp.zenoh_session.key``)::
+
+    eyegrasp/<cell>/perception/cloud/<cloud_id>   every cloud, once: congestion control
+                                                  BLOCK (a recorder or data collector
+                                                  must not lose one; a slow subscriber
+                                                  slows Capture rather than losing data)
+    eyegrasp/<cell>/perception/cloud/latest       latest wins: DROP + express (a live
+                                                  viewer wants the newest cloud, never a
+                                                  queue of stale ones)
+    <ros2_key> (option)                           sensor_msgs/msg/PointCloud2 as CDR,
+                                                  DROP (a live topic), frame "base"
+
+Payloads are ``eyegrasp.v1.ObjectCloud`` protobufs. A queryable on
+``.../perception/cloud/*`` answers ``get`` for any cloud still in the LRU (and
+``latest``), so a late joiner can fetch what it missed.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from services.perception.core import ObjectCloudResult
+from services.perception.frame_proto import object_cloud_to_proto
+
+log = logging.getLogger(__name__)
+
+
+def pointcloud2_cdr(xyz: np.ndarray, frame_id: str = "base", stamp: float = 0.0) -> bytes:
+    """CDR bytes of a ROS 2 ``sensor_msgs/msg/PointCloud2`` with float32 x, y, z."""
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = _typestore(get_typestore, Stores)
+    T = ts.types
+    pts = np.ascontiguousarray(np.asarray(xyz, dtype="<f4"))
+    sec = int(np.floor(stamp))
+    nsec = int(round((stamp - sec) * 1e9))
+    if nsec >= 1_000_000_000:
+        sec, nsec = sec + 1, nsec - 1_000_000_000
+    Field = T["sensor_msgs/msg/PointField"]
+    msg = T["sensor_msgs/msg/PointCloud2"](
+        header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec,
+                                                                               nanosec=nsec),
+                                        frame_id=frame_id),
+        height=1, width=len(pts),
+        fields=[Field(name=n, offset=4 * i, datatype=Field.FLOAT32, count=1)
+                for i, n in enumerate("xyz")],
+        is_bigendian=False, point_step=12, row_step=12 * len(pts),
+        data=np.frombuffer(pts.tobytes(), np.uint8), is_dense=True)
+    return bytes(ts.serialize_cdr(msg, "sensor_msgs/msg/PointCloud2"))
+
+
+def pointcloud2_from_cdr(data: bytes) -> tuple[np.ndarray, str, float]:
+    """(xyz, frame_id, stamp) of PointCloud2 CDR bytes (float32 x, y, z at 0, 4, 8)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = _typestore(get_typestore, Stores)
+    msg = ts.deserialize_cdr(data, "sensor_msgs/msg/PointCloud2")
+    raw = np.asarray(msg.data, np.uint8).reshape(msg.height * msg.width, msg.point_step)
+    offs = {f.name: f.offset for f in msg.fields}
+    xyz = np.stack([raw[:, offs[a]:offs[a] + 4].copy().view("<f4")[:, 0] for a in "xyz"], 1)
+    st = msg.header.stamp
+    return xyz, msg.header.frame_id, st.sec + st.nanosec * 1e-9
+
+
+_TS: list[Any] = []
+
+
+def _typestore(get_typestore: Any, Stores: Any) -> Any:
+    if not _TS:
+        _TS.append(get_typestore(Stores.ROS2_HUMBLE))
+    return _TS[0]
+
+
+class ZenohCloudPublisher:
+    """Publishes each capture's clouds; ``lookup`` serves the queryable."""
+
+    def __init__(self, session: Any, cell: str, ros2_key: str = "",
+                 lookup: Callable[[str], ObjectCloudResult] | None = None) -> None:
+        import zenoh
+
+        from eyegrasp.zenoh_session import key, key_pattern
+
+        self.session = session
+        self.prefix = key(cell, "perception", "cloud")
+        self.latest = session.declare_publisher(
+            key(cell, "perception", "cloud", "latest"),
+            congestion_control=zenoh.CongestionControl.DROP, express=True)
+        self.ros = (session.declare_publisher(ros2_key,
+                                              congestion_control=zenoh.CongestionControl.DROP)
+                    if ros2_key else None)
+        self._block = zenoh.CongestionControl.BLOCK
+        self._last: bytes | None = None
+        self.lookup = lookup
+        self.queryable = None
+        if lookup is not None:
+            self.queryable = session.declare_queryable(
+                key_pattern(cell, "perception", "cloud", "*"), self._on_query)
+        self.published = 0
+
+    def __call__(self, objects: list[ObjectCloudResult]) -> None:
+        for o in objects:
+            payload = object_cloud_to_proto(o).SerializeToString()
+            self.session.put(f"{self.prefix}/{o.cloud_id}", payload,
+                             congestion_control=self._block)
+            self.latest.put(payload)
+            self._last = payload
+            if self.ros is not None:
+                self.ros.put(pointcloud2_cdr(o.xyz, "base", o.stamp))
+            self.published += 1
+
+    def _on_query(self, query: Any) -> None:
+        cid = str(query.key_expr).rsplit("/", 1)[-1]
+        try:
+            if cid == "latest":
+                payload = self._last
+            else:
+                assert self.lookup is not None
+                payload = object_cloud_to_proto(self.lookup(cid)).SerializeToString()
+        except Exception as e:  # noqa: BLE001 - answer with an error reply
+            query.reply_err(f"{e}")
+            return
+        if payload is None:
+            query.reply_err("no cloud published yet")
+        else:
+            query.reply(query.key_expr, payload)
+
+    def close(self) -> None:
+        for ent in (self.queryable, self.latest, self.ros):
+            if ent is not None:
+                try:
+                    ent.undeclare()
+                except Exception:  # noqa: BLE001 - session may already be closed
+                    pass
