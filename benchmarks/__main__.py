@@ -24,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         parser.print_help()
         return 0 if argv else 2
-    ns, rest = parser.parse_known_args(argv[:1])
+    ns, _rest = parser.parse_known_args(argv[:1])
     module = importlib.import_module(f"benchmarks.{ns.name}")
     sub = argparse.ArgumentParser(prog=f"python -m benchmarks {ns.name}")
     sub.add_argument("--quick", action="store_true", help="fewer repetitions (smoke run)")

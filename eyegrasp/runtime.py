@@ -7,7 +7,7 @@ import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
 
@@ -35,7 +35,7 @@ def limit_threads(n: int = 1) -> None:
 
 
 @contextlib.contextmanager
-def atomic_write(path: str | Path, mode: str = "wb") -> Iterator[IO[bytes]]:
+def atomic_write(path: str | Path, mode: str = "wb") -> Iterator[IO[Any]]:
     """Write ``path`` atomically: a temp file in the same folder, fsync, rename.
 
     Readers see either the old file or the complete new one, never a partial
@@ -63,7 +63,7 @@ def atomic_write(path: str | Path, mode: str = "wb") -> Iterator[IO[bytes]]:
 
 def atomic_write_text(path: str | Path, text: str) -> None:
     with atomic_write(path, "w") as f:
-        f.write(text)  # type: ignore[arg-type]
+        f.write(text)
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:

@@ -122,14 +122,14 @@ def _already_aborted(context: grpc.ServicerContext) -> bool:
     return code not in (None, grpc.StatusCode.OK)
 
 
-class _Interceptor(grpc.ServerInterceptor):  # type: ignore[misc]
+class _Interceptor(grpc.ServerInterceptor):  # type: ignore[type-arg]
     """Maps exceptions to status codes and logs one line per call."""
 
     def intercept_service(
         self,
-        continuation: Callable[[grpc.HandlerCallDetails], grpc.RpcMethodHandler | None],
+        continuation: Callable[[grpc.HandlerCallDetails], grpc.RpcMethodHandler[Any, Any] | None],
         handler_call_details: grpc.HandlerCallDetails,
-    ) -> grpc.RpcMethodHandler | None:
+    ) -> grpc.RpcMethodHandler[Any, Any] | None:
         handler = continuation(handler_call_details)
         if handler is None:
             return None
@@ -346,7 +346,7 @@ class ServiceContext:
         for fn in self._on_stop:
             try:
                 fn()
-            except Exception:  # noqa: BLE001 - shutdown must go on
+            except Exception:
                 log.exception("error during shutdown")
         if self._zenoh is not None:
             self._zenoh.close()

@@ -80,8 +80,8 @@ def R_to_quat(R: ArrayLike) -> F64:
     else:
         s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
         q = np.array([(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s])
-    q = q / np.linalg.norm(q)
-    return -q if q[0] < 0 else q
+    q_unit: F64 = q / np.linalg.norm(q)
+    return -q_unit if q_unit[0] < 0 else q_unit
 
 
 def rotvec_to_R(v: ArrayLike) -> F64:
@@ -89,11 +89,13 @@ def rotvec_to_R(v: ArrayLike) -> F64:
     v = np.asarray(v, dtype=float).reshape(3)
     theta = float(np.linalg.norm(v))
     if theta < 1e-12:
-        K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-        return np.eye(3) + K
+        K0 = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+        R0: F64 = np.eye(3) + K0  # first order; the error is O(|v|^2) < 1e-24
+        return R0
     k = v / theta
     K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(theta) * K + (1 - np.cos(theta)) * (K @ K)
+    R: F64 = np.eye(3) + np.sin(theta) * K + (1 - np.cos(theta)) * (K @ K)
+    return R
 
 
 def R_to_rotvec(R: ArrayLike) -> F64:
@@ -105,7 +107,8 @@ def R_to_rotvec(R: ArrayLike) -> F64:
     if s < 1e-12:
         return np.zeros(3)
     angle = 2.0 * np.arctan2(s, w)
-    return xyz / s * angle
+    out: F64 = xyz / s * angle
+    return out
 
 
 def ur_pose_to_T(p: ArrayLike) -> F64:
@@ -124,7 +127,8 @@ def transform_points(T_a_b: ArrayLike, pts_b: ArrayLike) -> NDArray[np.floating]
     """Points (N, 3) given in frame b, expressed in frame a. Keeps float32 input float32."""
     pts = np.asarray(pts_b)
     T = np.asarray(T_a_b, dtype=pts.dtype if pts.dtype == np.float32 else float)
-    return pts @ T[:3, :3].T + T[:3, 3]
+    out: NDArray[np.floating] = pts @ T[:3, :3].T + T[:3, 3]
+    return out
 
 
 def angle_between(R_a: ArrayLike, R_b: ArrayLike) -> float:

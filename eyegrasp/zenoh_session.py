@@ -85,8 +85,9 @@ def wait_for_matching(publisher: zenoh.Publisher, timeout: float = 10.0) -> bool
 
     listener = publisher.declare_matching_listener(on_status)
     try:
-        if publisher.matching_status.matching:
+        status: Any = publisher.matching_status  # a MatchingStatus at run time
+        if status.matching:
             return True
         return matched.wait(timeout)
     finally:
-        listener.undeclare()
+        listener.undeclare()  # type: ignore[no-untyped-call]
