@@ -1,0 +1,91 @@
+"""The ``[orchestrator]`` table of the cell config, parsed strictly.
+
+Example (every key optional; the defaults work for configs/sim_cell.toml)::
+
+    [orchestrator]
+    trials = 20                      # eyegrasp demo: trials in the series
+    objects = ["bottle", "bowl", "ball"]
+    hands = ["five_finger", "two_finger"]
+    model = "default"                # predictor model kind, or "oracle"
+    seed = 0
+    timeouts = { capture = 20.0 }    # per-state timeouts, s (state names, lower case)
+    ready_timeout = 90.0             # s for a service to become SERVING
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from eyegrasp.config import CellConfig, parse_options
+from orchestrator.cell import CATALOGUE_CLASS, HANDS, MODEL_KINDS
+from orchestrator.machine import DEFAULT_TIMEOUTS, MachineOptions, State
+from orchestrator.supervisor import SupervisorOptions
+
+
+@dataclass(frozen=True)
+class OrchestratorOptions:
+    # series (eyegrasp demo)
+    trials: int = 20
+    objects: list[str] = field(default_factory=lambda: ["bottle", "bowl", "ball"])
+    hands: list[str] = field(default_factory=lambda: ["five_finger", "two_finger"])
+    model: str = "default"
+    seed: int = 0
+    depth_noise: bool = True
+    overview_images: bool = True
+    # state machine
+    timeouts: dict[str, float] = field(default_factory=dict)
+    backoff: float = 0.10
+    lift: float = 0.15
+    retreat: float = 0.10
+    close_force: float = 0.0
+    reset_timeout: float = 30.0
+    judge_timeout: float = 10.0
+    # after a fault: how long to wait for the services to be SERVING again, s
+    recover_timeout: float = 120.0
+    # supervisor
+    ready_timeout: float = 90.0
+    grace: float = 8.0
+    backoff_initial: float = 0.5
+    backoff_max: float = 10.0
+    crash_limit: int = 5
+    crash_window: float = 60.0
+
+    def __post_init__(self) -> None:
+        if self.trials < 1:
+            raise ValueError(f"trials must be >= 1, got {self.trials}")
+        bad = [o for o in self.objects if o not in CATALOGUE_CLASS]
+        if bad or not self.objects:
+            raise ValueError(f"objects must be a non-empty list of {sorted(CATALOGUE_CLASS)}, "
+                             f"got {self.objects}")
+        bad = [h for h in self.hands if h not in HANDS]
+        if bad or not self.hands:
+            raise ValueError(f"hands must be a non-empty list of {list(HANDS)}, got {self.hands}")
+        if self.model != "oracle" and self.model not in MODEL_KINDS:
+            raise ValueError(f"model must be 'oracle' or one of {list(MODEL_KINDS)}, "
+                             f"got {self.model!r}")
+        states = {s.value for s in DEFAULT_TIMEOUTS}
+        unknown = sorted(set(self.timeouts) - states)
+        if unknown:
+            raise ValueError(f"timeouts: unknown state(s) {unknown}; known: {sorted(states)}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+        self.machine()  # validates the rest
+        self.supervisor()
+
+    def machine(self) -> MachineOptions:
+        timeouts = {**DEFAULT_TIMEOUTS, **{State(k): float(v) for k, v in self.timeouts.items()}}
+        return MachineOptions(timeouts=timeouts, backoff=self.backoff, lift=self.lift,
+                              retreat=self.retreat, close_force=self.close_force)
+
+    def supervisor(self, echo: bool = True) -> SupervisorOptions:
+        return SupervisorOptions(ready_timeout=self.ready_timeout, grace=self.grace,
+                                 backoff_initial=self.backoff_initial,
+                                 backoff_max=self.backoff_max, crash_limit=self.crash_limit,
+                                 crash_window=self.crash_window, echo=echo)
+
+
+def orchestrator_options(cell: CellConfig, **overrides: Any) -> OrchestratorOptions:
+    table = {**cell.orchestrator, **{k: v for k, v in overrides.items() if v is not None}}
+    return parse_options(OrchestratorOptions, table,
+                         where=f"{cell.path or 'config'}: [orchestrator]")
