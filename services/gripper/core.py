@@ -288,7 +288,7 @@ class GripperBackend(abc.ABC):
 
 @dataclass
 class MotionWatch:
-    """Decides when a polled motion is over: reached target or stalled.
+    """Decides when a polled motion is over: reached target (and settled) or stalled.
 
     A motion is *stalled* when the position changed less than ``stall_eps`` over
     ``stall_polls`` consecutive polls while not at the target; used by drivers of
@@ -304,7 +304,8 @@ class MotionWatch:
     def update(self, position: float) -> str:
         """Feed one polled position; returns "moving", "reached" or "stalled"."""
         self.history.append(position)
-        if abs(position - self.target) <= self.tolerance:
+        settled = len(self.history) < 2 or abs(self.history[-1] - self.history[-2]) < self.stall_eps
+        if abs(position - self.target) <= self.tolerance and settled:
             return "reached"
         if len(self.history) > self.stall_polls:
             window = self.history[-(self.stall_polls + 1):]

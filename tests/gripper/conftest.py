@@ -17,7 +17,9 @@ import pytest
 from eyegrasp.service import Health, create_server
 from eyegrasp.v1 import common_pb2, gripper_pb2_grpc
 from services.gripper.backends import make_backend
-from services.gripper.core import GripperBackend
+from services.gripper.backends.qbsofthand import QbSoftHandBackend
+from services.gripper.core import GripperBackend, HandSpec, hand_spec
+from services.gripper.fakes.qbsofthand_device import FakeQbSoftHand
 from services.gripper.options import GripperOptions
 from services.gripper.server import make_bundle
 
@@ -78,7 +80,30 @@ def _sim_rig(hand: str) -> Rig:
     )
 
 
+def qb_spec_fast() -> HandSpec:
+    """qbSoftHand spec with a 0.1 s full stroke (the fake device moves as fast)."""
+    return dataclasses.replace(hand_spec("qbsofthand"), full_stroke_s=0.1)
+
+
+def _qb_rig(**device_kw) -> Rig:
+    dev = FakeQbSoftHand(ticks_per_s=19000 / 0.1, **device_kw)
+    b = QbSoftHandBackend(qb_spec_fast(), dev.path, io_timeout_s=0.1, poll_period_s=0.003)
+    inf, sup = dev.limits
+
+    def set_object(w: float) -> None:
+        c = b.spec.closure_at_width(w)
+        dev.set_object_ticks(None if c is None else round(inf + c * (sup - inf)))
+
+    return Rig(
+        name="qbsofthand", backend=b, set_object=set_object, inject_fault=dev.cut_power,
+        clear_fault=dev.restore_power, unplug=dev.silence, plug=dev.resume,
+        device_commands=lambda: dev.set_inputs_count, teardown=dev.close,
+        object_width=0.07, fault_text="deactivated",
+    )
+
+
 RIG_FACTORIES: dict[str, Callable[[], Rig]] = {
+    "qbsofthand": _qb_rig,
     "fake-five": lambda: _fake_rig("five_finger"),
     "fake-two": lambda: _fake_rig("two_finger"),
     "sim-five": lambda: _sim_rig("five_finger"),
