@@ -1,0 +1,105 @@
+"""``[services.arm.options]``: every key, its unit and a default for the sim cell."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from eyegrasp.safety import SafetyLimits
+
+#: The UR "home" configuration used as the initial state of the fake arm (rad).
+HOME_Q = (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)
+
+TOOLS = ("five_finger", "two_finger", "none")
+
+
+@dataclass(frozen=True)
+class ArmOptions:
+    #: Hand on the flange: its TCP offset (eyegrasp.hands.T_FLANGE_TCP) and its
+    #: capsule in the collision checks.
+    tool: str = "five_finger"
+    #: Controller seconds per wall second for the fake backends (10 = ten times faster).
+    time_scale: float = 1.0
+    #: Initial joints of the fake arm (rad).
+    initial_q: tuple[float, float, float, float, float, float] = HOME_Q
+    #: Deceleration used when a caller disappears mid-motion (rad/s^2).
+    cancel_deceleration: float = 8.0
+    #: Joint tolerance to call a target reached (rad).
+    goal_tolerance: float = 1e-3
+    #: State feed rate (the CB3 controller rate), Hz.
+    state_rate_hz: float = 125.0
+    #: Publish ArmState on Zenoh under eyegrasp/<cell>/arm/state.
+    publish_state: bool = False
+    # --- safety limits (eyegrasp.safety.SafetyLimits) ---
+    table_z: float = 0.0
+    tcp_margin: float = 0.005
+    link_margin: float = 0.005
+    self_margin: float = 0.005
+    workspace_min: tuple[float, float, float] = (-0.95, -0.95, -0.05)
+    workspace_max: tuple[float, float, float] = (0.95, 0.95, 1.10)
+    joint_margin: float = 0.0
+    max_joint_speed: float = math.pi
+    max_joint_acceleration: float = 15.0
+    max_tool_speed: float = 1.0
+    max_tool_acceleration: float = 5.0
+    check_collisions: bool = True
+    # --- sim backend ---
+    #: Deadline of one sim call that is not a motion (s); motions get their own.
+    sim_timeout_s: float = 5.0
+    #: Health probe period of the sim / UR link (s).
+    probe_period_s: float = 0.5
+    # --- ur backend ---
+    ur_host: str = "127.0.0.1"
+    ur_dashboard_port: int = 29999
+    ur_secondary_port: int = 30002
+    ur_rtde_port: int = 30004
+    ur_connect_timeout_s: float = 2.0
+    #: Power on and release the brakes through the dashboard at start.
+    ur_power_on: bool = True
+    _limits: SafetyLimits | None = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.tool not in TOOLS:
+            raise ValueError(f"tool must be one of {list(TOOLS)}, got {self.tool!r}")
+        for name in ("time_scale", "cancel_deceleration", "goal_tolerance", "state_rate_hz",
+                     "sim_timeout_s", "probe_period_s", "ur_connect_timeout_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v}")
+        if self.state_rate_hz > 1000:
+            raise ValueError(f"state_rate_hz must be <= 1000, got {self.state_rate_hz}")
+        for name in ("ur_dashboard_port", "ur_secondary_port", "ur_rtde_port"):
+            v = getattr(self, name)
+            if not 0 <= v < 65536:
+                raise ValueError(f"{name} must be a TCP port, got {v}")
+        if not np.all(np.isfinite(self.initial_q)):
+            raise ValueError("initial_q must be finite")
+        object.__setattr__(self, "_limits", SafetyLimits(
+            table_z=self.table_z, tcp_margin=self.tcp_margin, link_margin=self.link_margin,
+            self_margin=self.self_margin, workspace_min=tuple(self.workspace_min),
+            workspace_max=tuple(self.workspace_max), joint_margin=self.joint_margin,
+            max_joint_speed=self.max_joint_speed,
+            max_joint_acceleration=self.max_joint_acceleration,
+            max_tool_speed=self.max_tool_speed, max_tool_acceleration=self.max_tool_acceleration,
+            check_collisions=self.check_collisions,
+        ))
+
+    @property
+    def limits(self) -> SafetyLimits:
+        assert self._limits is not None
+        return self._limits
+
+    @property
+    def hand(self) -> str | None:
+        return None if self.tool == "none" else self.tool
+
+    @property
+    def T_flange_tcp(self) -> np.ndarray:
+        """The TCP offset of the mounted tool (identity for "none")."""
+        if self.tool == "none":
+            return np.eye(4)
+        from eyegrasp.hands import T_FLANGE_TCP
+
+        return np.array(T_FLANGE_TCP[self.tool])

@@ -1,0 +1,266 @@
+"""ArmService servicer: proto <-> numpy around :class:`services.arm.core.Arm`. No logic.
+
+- A motion call that is cancelled, or whose deadline passes, stops the arm
+  (``context.add_callback`` fires when the RPC ends; a normal return disarms it).
+- Health follows the backend: SERVING while it answers, NOT_SERVING as soon as a call
+  or the background probe (every ``probe_period_s``) finds it unreachable; the probe
+  reconnects, so a controller that comes back is SERVING again without a restart.
+- StreamState yields every controller state (125 Hz on a CB3), or decimated to
+  ``rate_hz``; the same states go to Zenoh under ``eyegrasp/<cell>/arm/state`` when
+  ``publish_state`` is set (congestion control DROP: latest state wins).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Iterator
+from typing import Any, TypeVar
+
+import grpc
+
+from eyegrasp import convert
+from eyegrasp.errors import InvalidArgument, Unavailable
+from eyegrasp.service import Bundle, Health, ServiceContext, service_name
+from eyegrasp.v1 import arm_pb2, arm_pb2_grpc
+from services.arm.backends import make_backend
+from services.arm.core import Arm, ArmBackend, ArmStatus, MotionOutcome
+from services.arm.options import ArmOptions
+
+log = logging.getLogger("eyegrasp.arm")
+R = TypeVar("R")
+
+
+def state_to_proto(st: ArmStatus) -> arm_pb2.ArmState:
+    msg = arm_pb2.ArmState(
+        header=convert.header("base", st.stamp, st.seq),
+        joints=convert.joints_to_proto(st.q, st.qd, st.effort, stamp=st.stamp),
+        tcp=convert.pose_to_proto(st.T_base_tcp),
+        robot_mode=int(st.robot_mode),
+        safety_mode=int(st.safety_mode),
+        program_running=bool(st.program_running),
+        speed_scaling=float(st.speed_scaling),
+        runtime_state=int(st.runtime_state),
+        backend=st.backend,
+    )
+    msg.joints.header.seq = st.seq
+    return msg
+
+
+def outcome_to_proto(o: MotionOutcome) -> arm_pb2.MotionResult:
+    return arm_pb2.MotionResult(
+        state=state_to_proto(o.state), reached=o.reached, duration=o.duration, reason=o.reason
+    )
+
+
+class HealthMonitor:
+    """Probes the backend every ``period`` s (reconnecting when it is down)."""
+
+    def __init__(self, backend: ArmBackend, health: Health, period: float) -> None:
+        self.backend, self.health, self.period = backend, health, period
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def check_now(self) -> bool:
+        try:
+            self.backend.connect()
+            self.backend.state()
+        except Unavailable as e:
+            if self.health.serving:
+                log.warning("arm controller lost: %s", e)
+            self.health.set_serving(False)
+            return False
+        except Exception:
+            log.exception("arm health probe failed")
+            return self.health.serving
+        self.health.set_serving(True)
+        return True
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="arm-health", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period):
+            self.check_now()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=self.period + 5.0)
+
+
+class StatePublisher:
+    """Publishes every controller state on Zenoh (one publisher, declared once)."""
+
+    def __init__(self, backend: ArmBackend, session: Any, key: str, retry_period: float) -> None:
+        import zenoh
+
+        self.backend = backend
+        self.key = key
+        self.publisher = session.declare_publisher(
+            key, congestion_control=zenoh.CongestionControl.DROP
+        )
+        self.retry_period = retry_period
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="arm-zenoh", daemon=True)
+        self.published = 0
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _run(self) -> None:
+        seq = -1
+        while not self._stop.is_set():
+            try:
+                st = self.backend.wait_state(seq, timeout=0.5)
+            except Unavailable:
+                self._stop.wait(self.retry_period)
+                continue
+            except Exception:
+                log.exception("arm state publisher: reading the state failed")
+                self._stop.wait(self.retry_period)
+                continue
+            if st.seq == seq:
+                continue
+            seq = st.seq
+            self.publisher.put(state_to_proto(st).SerializeToString())
+            self.published += 1
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self.publisher.undeclare()
+
+
+class ArmServicer(arm_pb2_grpc.ArmServiceServicer):
+    def __init__(self, arm: Arm, health: Health) -> None:
+        self.arm = arm
+        self.health = health
+
+    def _call(self, fn: Callable[[], R]) -> R:
+        try:
+            out = fn()
+        except Unavailable:
+            self.health.set_serving(False)
+            raise
+        self.health.set_serving(True)
+        return out
+
+    def _motion(self, context: grpc.ServicerContext, fn: Callable[[], MotionOutcome]) -> arm_pb2.MotionResult:
+        finished = threading.Event()
+
+        def on_rpc_end() -> None:
+            if finished.is_set():
+                return
+            log.warning("motion call ended before the motion (cancelled or deadline): stopping")
+            try:
+                self.arm.abort()
+            except Exception:
+                log.exception("stopping the arm after a cancelled call failed")
+
+        if not context.add_callback(on_rpc_end):
+            raise InvalidArgument("the call was already cancelled; nothing moved")
+        try:
+            outcome = self._call(fn)
+        finally:
+            finished.set()
+        if not context.is_active():  # ended while moving: the stop was issued
+            log.info("motion ended after its call went away: %s", outcome.reason or "reached")
+        return outcome_to_proto(outcome)
+
+    def MoveJ(self, request: arm_pb2.MoveJRequest, context: grpc.ServicerContext) -> arm_pb2.MotionResult:
+        q = list(request.q)
+        return self._motion(
+            context, lambda: self.arm.move_j(q, request.speed, request.acceleration, request.time)
+        )
+
+    def MoveL(self, request: arm_pb2.MoveLRequest, context: grpc.ServicerContext) -> arm_pb2.MotionResult:
+        if not request.HasField("pose"):
+            raise InvalidArgument("MoveL needs a pose (T_base_tcp)")
+        try:
+            T = convert.pose_from_proto(request.pose)
+        except (ValueError, TypeError) as e:
+            raise InvalidArgument(f"MoveL pose is invalid: {e}") from e
+        return self._motion(
+            context, lambda: self.arm.move_l(T, request.speed, request.acceleration, request.time)
+        )
+
+    def Stop(self, request: arm_pb2.StopRequest, context: grpc.ServicerContext) -> arm_pb2.ArmState:
+        return state_to_proto(self._call(lambda: self.arm.stop(request.deceleration)))
+
+    def GetState(self, request: arm_pb2.GetArmStateRequest, context: grpc.ServicerContext) -> arm_pb2.ArmState:
+        return state_to_proto(self._call(self.arm.state))
+
+    def SetSpeedScaling(
+        self, request: arm_pb2.SetSpeedScalingRequest, context: grpc.ServicerContext
+    ) -> arm_pb2.ArmState:
+        return state_to_proto(self._call(lambda: self.arm.set_speed_scaling(request.scaling)))
+
+    def ClearProtectiveStop(
+        self, request: arm_pb2.ClearProtectiveStopRequest, context: grpc.ServicerContext
+    ) -> arm_pb2.ArmState:
+        return state_to_proto(self._call(self.arm.clear_protective_stop))
+
+    def StreamState(
+        self, request: arm_pb2.StreamArmStateRequest, context: grpc.ServicerContext
+    ) -> Iterator[arm_pb2.ArmState]:
+        rate = request.rate_hz
+        if not math.isfinite(rate) or rate < 0:
+            raise InvalidArgument(f"rate_hz must be >= 0 (0 = controller rate), got {rate}")
+        backend = self.arm.backend
+        period = 1.0 / rate if rate > 0 else 0.0
+        next_emit = time.monotonic()
+        seq = -1
+        while context.is_active():
+            st = self._call(lambda s=seq: backend.wait_state(s, timeout=0.5))  # type: ignore[misc]
+            if st.seq == seq:
+                continue
+            seq = st.seq
+            if period:
+                now = time.monotonic()
+                if now < next_emit:
+                    continue
+                next_emit = max(next_emit + period, now - period)
+            yield state_to_proto(st)
+
+
+def build_bundle(
+    arm: Arm, health: Health, options: ArmOptions, *, zenoh_session: Any = None, zenoh_key: str = ""
+) -> tuple[Bundle, ArmServicer]:
+    """Bundle for an :class:`Arm`: servicer, health probe, optional Zenoh publisher."""
+    servicer = ArmServicer(arm, health)
+    monitor = HealthMonitor(arm.backend, health, options.probe_period_s)
+    monitor.check_now()
+    monitor.start()
+    on_stop: list[Callable[[], None]] = [monitor.stop]
+    if zenoh_session is not None and options.publish_state:
+        pub = StatePublisher(arm.backend, zenoh_session, zenoh_key, options.probe_period_s)
+        pub.start()
+        on_stop.append(pub.stop)
+    on_stop.append(arm.backend.close)
+    bundle = Bundle(
+        servicers=[(arm_pb2_grpc.add_ArmServiceServicer_to_server, servicer)],
+        service_names=[service_name(arm_pb2, "ArmService")],
+        on_stop=on_stop,
+    )
+    return bundle, servicer
+
+
+def build(ctx: ServiceContext) -> Bundle:
+    """``python -m services.arm``: backend from the cell config, options strict."""
+    options = ctx.options(ArmOptions)
+    backend = make_backend(ctx.config.backend, options, ctx)
+    arm = Arm(backend, options)
+    session = key = None
+    if options.publish_state:
+        from eyegrasp.zenoh_session import key as zkey
+
+        session = ctx.zenoh()
+        key = zkey(ctx.cell.name, "arm", "state")
+    bundle, _ = build_bundle(arm, ctx.health, options, zenoh_session=session, zenoh_key=key or "")
+    log.info("arm backend %s, tool %s, state %s", backend.name, options.tool,
+             f"published on {key}" if key else "not published on Zenoh")
+    return bundle
