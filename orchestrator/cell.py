@@ -59,6 +59,8 @@ class CellPoses:
     hand: str
     workspace_min: np.ndarray = field(default_factory=lambda: np.full(3, -np.inf))
     workspace_max: np.ndarray = field(default_factory=lambda: np.full(3, np.inf))
+    T_base_target: np.ndarray | None = None  # ground-truth pose of the target (sim only)
+    seed: int | None = None  # scene seed actually used (sim only)
 
 
 @dataclass(frozen=True)

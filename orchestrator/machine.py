@@ -166,6 +166,8 @@ class MachineOutcome:
     holding: bool | None = None
     arm_stopped: bool | None = None  # set when the machine entered FAULT
     wall: float = 0.0
+    cloud: CloudReading | None = None
+    snapshot: np.ndarray | None = None  # overview image taken after ``snapshot_after``
 
     @property
     def completed(self) -> bool:
@@ -184,8 +186,10 @@ class Machine:
 
     def __init__(self, cell: Cell, poses: CellPoses, object_class: str, hand: str,
                  source: PredictorSource | OracleSource, options: MachineOptions | None = None,
-                 clock: Clock = time.monotonic) -> None:
+                 clock: Clock = time.monotonic, snapshot_after: State | None = None) -> None:
         self.cell = cell
+        self.snapshot_after = snapshot_after
+        self.snapshot: np.ndarray | None = None
         self.poses = poses
         self.object_class = object_class
         self.hand = hand
@@ -244,10 +248,13 @@ class Machine:
                                     trigger.value, why))
             if trigger is not Trigger.OK:
                 failed_state, reason = state, why
+            elif state is self.snapshot_after:
+                self.snapshot = self._take_snapshot()
             self.fire(trigger)
         outcome = MachineOutcome(final=self.state, failed_state=failed_state, reason=reason,
                                  steps=steps, calls=self._calls, proposal=self.proposal,
-                                 holding=self.holding)
+                                 holding=self.holding, cloud=self.cloud,
+                                 snapshot=self.snapshot)
         if self.state is State.FAULT:
             outcome.arm_stopped = self._stop_arm()
         outcome.wall = self.clock() - self._t0
@@ -291,6 +298,22 @@ class Machine:
         end = call.finished if call.finished is not None else self.clock()
         self._calls.append(CallRecord(call.name, state.value, max(0.0, end - call.started),
                                       status))
+
+    def _take_snapshot(self) -> np.ndarray | None:
+        """Overview picture (sim) between two states; a failure only loses the picture."""
+        timeout = self.options.stop_timeout * 3
+        call = self.cell.overview(timeout=timeout)
+        if not call.wait(timeout):
+            call.cancel()
+            self._record(call, self.state, "TIMEOUT")
+            return None
+        try:
+            img = call.result()
+        except CallError as err:
+            self._record(call, self.state, err.code)
+            return None
+        self._record(call, self.state, "OK")
+        return img
 
     def _stop_arm(self) -> bool:
         """Best-effort Stop with its own deadline; True when the arm confirmed it."""

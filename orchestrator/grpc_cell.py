@@ -1,0 +1,247 @@
+"""The ``Cell`` over the services' gRPC contracts (protos/eyegrasp/v1).
+
+Every method starts a ``stub.Method.future(request, timeout=...)`` call (so every call
+carries a deadline) and returns a ``FutureCall`` that converts the reply to the plain
+types of ``orchestrator.cell`` and maps ``grpc.RpcError`` to ``CallError`` by
+``RpcError.code()``. The same class drives the in-process fakes (servers on port 0 in
+tests) and the simulated cell across processes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import grpc
+import numpy as np
+
+from eyegrasp import convert
+from eyegrasp.errors import EyegraspError
+from eyegrasp.v1 import (arm_pb2, arm_pb2_grpc, common_pb2, gripper_pb2, gripper_pb2_grpc,
+                         perception_pb2, perception_pb2_grpc, predictor_pb2,
+                         predictor_pb2_grpc, sim_pb2, sim_pb2_grpc)
+from orchestrator.calls import CallError, DoneCall, FutureCall
+from orchestrator.cell import (CellPoses, CloudReading, GraspProposal, GripperReading,
+                               JudgeReading, Motion, TrialSpec)
+
+CLASS_TO_PROTO = {"bottle": common_pb2.OBJECT_CLASS_BOTTLE, "bowl": common_pb2.OBJECT_CLASS_BOWL,
+                  "ball": common_pb2.OBJECT_CLASS_BALL, "other": common_pb2.OBJECT_CLASS_OTHER}
+CLASS_FROM_PROTO = {v: k for k, v in CLASS_TO_PROTO.items()}
+HAND_TO_PROTO = {"five_finger": common_pb2.GRIPPER_KIND_FIVE_FINGER,
+                 "two_finger": common_pb2.GRIPPER_KIND_TWO_FINGER}
+HAND_FROM_PROTO = {v: k for k, v in HAND_TO_PROTO.items()}
+MODEL_TO_PROTO = {"default": predictor_pb2.MODEL_KIND_UNSPECIFIED,
+                  "cnn": predictor_pb2.MODEL_KIND_CNN,
+                  "min_pnet": predictor_pb2.MODEL_KIND_MIN_PNET,
+                  "obb": predictor_pb2.MODEL_KIND_OBB}
+
+SERVICES = ("sim", "arm", "gripper", "perception", "predictor")
+
+
+def map_error(name: str, exc: BaseException) -> CallError:
+    if isinstance(exc, CallError):
+        return exc
+    if isinstance(exc, grpc.FutureCancelledError):
+        return CallError(name, "CANCELLED", "cancelled by the orchestrator")
+    if isinstance(exc, grpc.RpcError):
+        code = exc.code() if hasattr(exc, "code") else None
+        details = exc.details() if hasattr(exc, "details") else str(exc)
+        return CallError(name, code.name if code is not None else "UNKNOWN", details or "")
+    if isinstance(exc, EyegraspError | ValueError):  # a reply that does not convert
+        return CallError(name, "INTERNAL", f"bad reply: {exc}")
+    return CallError(name, "INTERNAL", repr(exc))
+
+
+def _checked(name: str, fn: Callable[[Any], Any]) -> Callable[[Any], Any]:
+    """Reply converters raise CallError(INTERNAL) on malformed replies."""
+    def convert_reply(reply: Any) -> Any:
+        try:
+            return fn(reply)
+        except CallError:
+            raise
+        except (EyegraspError, ValueError, KeyError, IndexError) as exc:
+            raise CallError(name, "INTERNAL", f"malformed reply: {exc}") from exc
+    return convert_reply
+
+
+def _motion(r: arm_pb2.MotionResult) -> Motion:
+    q = convert.joints_from_proto(r.state.joints) if r.state.joints.position else np.full(6, np.nan)
+    return Motion(reached=bool(r.reached), reason=r.reason, duration=float(r.duration), q=q)
+
+
+def _gripper(s: gripper_pb2.GripperState) -> GripperReading:
+    return GripperReading(holding=bool(s.holding), position=float(s.position), fault=s.fault)
+
+
+def poses_from_scene(scene: sim_pb2.SceneInfo) -> CellPoses:
+    return CellPoses(
+        home=convert.joints_from_proto(scene.home_joints),
+        observe=convert.joints_from_proto(scene.observe_joints),
+        place=convert.joints_from_proto(scene.place_joints),
+        T_flange_tcp=convert.pose_from_proto(scene.T_flange_tcp),
+        table_height=float(scene.table_height),
+        hand=HAND_FROM_PROTO.get(scene.hand, "two_finger"),
+        workspace_min=convert.vector_from_proto(scene.workspace_min),
+        workspace_max=convert.vector_from_proto(scene.workspace_max),
+        T_base_target=next((convert.pose_from_proto(o.pose) for o in scene.objects
+                            if o.name == "target"), None),
+        seed=int(scene.seed),
+    )
+
+
+def _cloud(name: str, object_class: str) -> Callable[[perception_pb2.CaptureResponse], CloudReading]:
+    def conv(r: perception_pb2.CaptureResponse) -> CloudReading:
+        wanted = CLASS_TO_PROTO[object_class]
+        objs = [o for o in r.objects if o.detection.object_class == wanted] or list(r.objects)
+        if not objs:
+            raise CallError(name, "FAILED_PRECONDITION", f"no {object_class} detected")
+        best = max(objs, key=lambda o: o.detection.score)
+        xyz = convert.cloud_from_proto(best.cloud, expected_frame="base")
+        return CloudReading(cloud_id=best.cloud_id, xyz=xyz,
+                            object_class=CLASS_FROM_PROTO.get(best.detection.object_class, "other"),
+                            centroid=convert.vector_from_proto(best.centroid),
+                            raw_points=int(best.raw_points), score=float(best.detection.score))
+    return conv
+
+
+def _prediction(p: predictor_pb2.Prediction) -> GraspProposal:
+    tcp = convert.pose_from_proto(p.tcp) if p.HasField("tcp") else None
+    return GraspProposal(grasp=convert.joints_from_proto(p.joints), source=p.model_id or "predictor",
+                         ok=bool(p.validation.ok), reasons=tuple(p.validation.reasons), tcp=tcp,
+                         inference_time=float(p.inference_time))
+
+
+def _plan(g: sim_pb2.GraspPlan) -> GraspProposal:
+    pre = convert.joints_from_proto(g.pregrasp) if g.pregrasp.position else None
+    return GraspProposal(grasp=convert.joints_from_proto(g.grasp),
+                         source=f"oracle:{g.strategy or 'plan'}", ok=True,
+                         tcp=convert.pose_from_proto(g.grasp_tcp), pregrasp=pre,
+                         close_force=float(g.close_force))
+
+
+def _judge(j: sim_pb2.JudgeResult) -> JudgeReading:
+    return JudgeReading(grasp_success=bool(j.grasp_success), place_success=bool(j.place_success),
+                        max_lift=float(j.max_lift), reason=j.reason)
+
+
+class GrpcCell:
+    """``Cell`` over gRPC channels, one per service (``channels`` maps service name to a
+    ``grpc.Channel``; ``sim`` may be missing on hardware: reset/plan/judge/overview then
+    answer UNIMPLEMENTED)."""
+
+    def __init__(self, channels: dict[str, grpc.Channel], *,
+                 send_cloud: bool = True) -> None:
+        missing = [n for n in ("arm", "gripper", "perception") if n not in channels]
+        if missing:
+            raise ValueError(f"GrpcCell needs channels for {missing}")
+        self.channels = channels
+        self.send_cloud = send_cloud
+        self.arm = arm_pb2_grpc.ArmServiceStub(channels["arm"])
+        self.gripper = gripper_pb2_grpc.GripperServiceStub(channels["gripper"])
+        self.perception = perception_pb2_grpc.PerceptionServiceStub(channels["perception"])
+        self.predictor = (predictor_pb2_grpc.PredictorServiceStub(channels["predictor"])
+                          if "predictor" in channels else None)
+        self.sim = sim_pb2_grpc.SimServiceStub(channels["sim"]) if "sim" in channels else None
+
+    @classmethod
+    def from_config(cls, cell: Any, **kw: Any) -> GrpcCell:
+        """Channels to the services of an ``eyegrasp.config.CellConfig`` (TLS as configured)."""
+        from eyegrasp.service import channel
+
+        chans = {n: channel(cell.address_of(n), cell) for n in SERVICES
+                 if n in cell.services and cell.services[n].enabled}
+        return cls(chans, **kw)
+
+    def close(self) -> None:
+        for ch in self.channels.values():
+            ch.close()
+
+    def _start(self, name: str, method: Any, request: Any, timeout: float,
+               conv: Callable[[Any], Any]) -> FutureCall[Any]:
+        fut = method.future(request, timeout=max(0.001, timeout))
+        return FutureCall(name, fut, _checked(name, conv), map_error)
+
+    def _sim_only(self, name: str) -> DoneCall[Any] | None:
+        if self.sim is None:
+            return DoneCall(name, error=CallError(name, "UNIMPLEMENTED",
+                                                  "this cell has no simulator"))
+        return None
+
+    # --- Cell ---------------------------------------------------------------------------
+    def reset(self, spec: TrialSpec, *, timeout: float):  # noqa: ANN201
+        if (no := self._sim_only("sim.Reset")) is not None:
+            return no
+        req = sim_pb2.ResetRequest(seed=spec.seed, object=spec.object,
+                                   hand=HAND_TO_PROTO[spec.hand], depth_noise=spec.depth_noise,
+                                   distractors=spec.distractors)
+        return self._start("sim.Reset", self.sim.Reset, req, timeout, poses_from_scene)
+
+    def move_j(self, q: np.ndarray, *, timeout: float):  # noqa: ANN201
+        req = arm_pb2.MoveJRequest(q=[float(v) for v in q])
+        return self._start("arm.MoveJ", self.arm.MoveJ, req, timeout, _motion)
+
+    def move_l(self, T_base_tcp: np.ndarray, *, timeout: float):  # noqa: ANN201
+        req = arm_pb2.MoveLRequest(pose=convert.pose_to_proto(T_base_tcp))
+        return self._start("arm.MoveL", self.arm.MoveL, req, timeout, _motion)
+
+    def stop_arm(self, *, timeout: float):  # noqa: ANN201
+        return self._start("arm.Stop", self.arm.Stop, arm_pb2.StopRequest(), timeout,
+                           lambda s: convert.joints_from_proto(s.joints))
+
+    def gripper_open(self, *, timeout: float):  # noqa: ANN201
+        return self._start("gripper.Open", self.gripper.Open, gripper_pb2.OpenRequest(),
+                           timeout, _gripper)
+
+    def gripper_close(self, force: float, *, timeout: float):  # noqa: ANN201
+        return self._start("gripper.Close", self.gripper.Close,
+                           gripper_pb2.CloseRequest(force=float(force)), timeout, _gripper)
+
+    def gripper_state(self, *, timeout: float):  # noqa: ANN201
+        return self._start("gripper.GetState", self.gripper.GetState,
+                           gripper_pb2.GetGripperStateRequest(), timeout, _gripper)
+
+    def capture(self, object_class: str, *, timeout: float):  # noqa: ANN201
+        req = perception_pb2.CaptureRequest(object_class=CLASS_TO_PROTO[object_class])
+        return self._start("perception.Capture", self.perception.Capture, req, timeout,
+                           _cloud("perception.Capture", object_class))
+
+    def predict(self, cloud: CloudReading, object_class: str, hand: str, model: str,
+                current: np.ndarray | None, *, timeout: float):  # noqa: ANN201
+        if self.predictor is None:
+            return DoneCall("predictor.Predict", error=CallError(
+                "predictor.Predict", "UNAVAILABLE", "no predictor configured"))
+        req = predictor_pb2.PredictRequest(object_class=CLASS_TO_PROTO[object_class],
+                                           hand=HAND_TO_PROTO[hand], model=MODEL_TO_PROTO[model])
+        if self.send_cloud or not cloud.cloud_id:
+            req.cloud.CopyFrom(convert.cloud_to_proto(cloud.xyz, "base"))
+        else:
+            req.cloud_id = cloud.cloud_id
+        if current is not None and np.all(np.isfinite(current)):
+            req.current.CopyFrom(convert.joints_to_proto(current))
+        return self._start("predictor.Predict", self.predictor.Predict, req, timeout, _prediction)
+
+    def plan_grasp(self, *, timeout: float):  # noqa: ANN201
+        if (no := self._sim_only("sim.PlanGrasp")) is not None:
+            return no
+        return self._start("sim.PlanGrasp", self.sim.PlanGrasp, sim_pb2.PlanGraspRequest(),
+                           timeout, _plan)
+
+    def judge(self, *, timeout: float):  # noqa: ANN201
+        if (no := self._sim_only("sim.Judge")) is not None:
+            return no
+        return self._start("sim.Judge", self.sim.Judge, sim_pb2.JudgeRequest(), timeout, _judge)
+
+    def overview(self, *, timeout: float):  # noqa: ANN201
+        if (no := self._sim_only("sim.Capture")) is not None:
+            return no
+        req = sim_pb2.SimCaptureRequest(camera="overview")
+        return self._start("sim.Capture", self.sim.Capture, req, timeout,
+                           lambda f: convert.image_from_proto(f.rgb))
+
+    def scene_objects(self, *, timeout: float):  # noqa: ANN201
+        """Ground-truth poses of the scene's objects (sim only): {name: T_base_object}."""
+        if (no := self._sim_only("sim.GetObjectPoses")) is not None:
+            return no
+        return self._start("sim.GetObjectPoses", self.sim.GetObjectPoses,
+                           sim_pb2.GetObjectPosesRequest(), timeout,
+                           lambda r: {o.name: convert.pose_from_proto(o.pose) for o in r.objects})
