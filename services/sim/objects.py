@@ -1,0 +1,292 @@
+"""Object catalogue of the simulated cell: the paper's bottle, bowl and sports ball,
+out-of-training stand-ins (spray bottle, rolled-up sock, small doll) and user meshes.
+
+Every object is a set of convex primitives (or convex mesh pieces) in the object's
+own frame: origin at the centre of its footprint on the table, z up. MuJoCo collides
+a concave mesh as its convex hull, so concave shapes (the bowl, user meshes) are
+built from convex pieces (primitives, or ``coacd``'s approximate convex decomposition).
+
+Sizes and masses are those of common household items (paper section 5, Figure 13/27):
+a 500 ml PET water bottle (65 mm x 205 mm, half full), a 140 mm cereal bowl, a tennis
+ball (67 mm, 58 g), an alcohol spray bottle, a sock rolled into a ball, a small doll.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from eyegrasp.errors import InvalidArgument
+from eyegrasp.v1 import common_pb2
+
+__all__ = ["CATALOGUE", "PAPER_OBJECTS", "Geom", "ObjectModel", "load_mesh_object", "make_object"]
+
+
+@dataclass(frozen=True)
+class Geom:
+    """One convex piece. ``type`` is a MuJoCo geom type; ``size`` as MuJoCo wants it;
+    ``pos``/``quat`` (w, x, y, z) in the object frame; ``mesh`` names a mesh asset."""
+
+    type: str
+    size: tuple[float, ...] = ()
+    pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    rgba: tuple[float, float, float, float] = (0.8, 0.8, 0.8, 1.0)
+    mesh: str = ""
+
+
+@dataclass(frozen=True)
+class ObjectModel:
+    catalogue: str
+    object_class: int
+    mass: float  # kg
+    geoms: tuple[Geom, ...]
+    size: tuple[float, float, float]  # axis-aligned extents in the object frame, m
+    # mesh assets: name -> (vertices (V,3), faces (F,3))
+    meshes: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    # geometric hints for the grasp planner
+    radius: float = 0.0  # characteristic radius of the grasped section, m
+    height: float = 0.0  # m
+    # softness of the contact (rolled sock): solref time constant, 0 = the default
+    soft: float = 0.0
+
+    def key(self) -> tuple:
+        """Hashable identity used to cache compiled models."""
+        return (self.catalogue, self.mass, self.geoms, self.size, tuple(sorted(self.meshes)))
+
+
+def _quat_axis_angle(axis: tuple[float, float, float], angle: float) -> tuple[float, ...]:
+    a = np.asarray(axis, dtype=float)
+    a = a / np.linalg.norm(a)
+    s = math.sin(angle / 2)
+    return (math.cos(angle / 2), *(a * s))
+
+
+def _bottle() -> ObjectModel:
+    r, h_body, h_shoulder, h_neck = 0.0325, 0.160, 0.025, 0.020
+    blue = (0.55, 0.75, 0.95, 1.0)
+    geoms = (
+        Geom("cylinder", (r, h_body / 2), (0.0, 0.0, h_body / 2), rgba=blue),
+        # shoulder as a tapered stack approximated by a shorter, narrower cylinder
+        Geom("cylinder", (0.024, h_shoulder / 2), (0.0, 0.0, h_body + h_shoulder / 2), rgba=blue),
+        Geom("cylinder", (0.0145, h_neck / 2), (0.0, 0.0, h_body + h_shoulder + h_neck / 2),
+             rgba=(0.1, 0.3, 0.9, 1.0)),
+    )
+    h = h_body + h_shoulder + h_neck
+    return ObjectModel("bottle", common_pb2.OBJECT_CLASS_BOTTLE, 0.30, geoms, (2 * r, 2 * r, h),
+                       radius=r, height=h)
+
+
+def _bowl() -> ObjectModel:
+    """A 140 mm bowl, 60 mm high, 5 mm wall, from convex pieces: a foot ring disc, a
+    floor disc and 24 wall slabs on a cone (the wall flares out 35 deg from vertical)."""
+    r_top, r_bottom, height, wall = 0.070, 0.042, 0.060, 0.005
+    n = 24
+    white = (0.95, 0.93, 0.88, 1.0)
+    geoms: list[Geom] = [
+        Geom("cylinder", (0.032, 0.004), (0.0, 0.0, 0.004), rgba=white),  # foot ring
+        Geom("cylinder", (r_bottom, wall / 2), (0.0, 0.0, 0.008 + wall / 2), rgba=white),  # floor
+    ]
+    z0, z1 = 0.008, height
+    slant = math.hypot(r_top - r_bottom, z1 - z0)
+    tilt = math.atan2(r_top - r_bottom, z1 - z0)  # from vertical
+    half_w = math.pi * (r_top + r_bottom) / n * 0.5 * 1.04  # slight overlap
+    for i in range(n):
+        phi = 2 * math.pi * i / n
+        rc = 0.5 * (r_top + r_bottom)
+        zc = 0.5 * (z0 + z1)
+        # slab local frame: x radial (thickness), y tangential, z along the slant
+        qz = _quat_axis_angle((0, 0, 1), phi)
+        qy = _quat_axis_angle((0, 1, 0), tilt)
+        q = _qmul(qz, qy)
+        # centre of the slab sits half a wall outward of the mid-surface
+        geoms.append(Geom(
+            "box", (wall / 2, half_w, slant / 2),
+            (rc * math.cos(phi), rc * math.sin(phi), zc), q, rgba=white))
+    return ObjectModel("bowl", common_pb2.OBJECT_CLASS_BOWL, 0.25, tuple(geoms),
+                       (2 * r_top, 2 * r_top, height), radius=r_top, height=height)
+
+
+def _ball() -> ObjectModel:
+    r = 0.0335
+    return ObjectModel("ball", common_pb2.OBJECT_CLASS_BALL, 0.058,
+                       (Geom("sphere", (r,), (0.0, 0.0, r), rgba=(0.85, 0.95, 0.2, 1.0)),),
+                       (2 * r, 2 * r, 2 * r), radius=r, height=2 * r)
+
+
+def _spray_bottle() -> ObjectModel:
+    r, h_body = 0.029, 0.150
+    white = (0.92, 0.92, 0.95, 1.0)
+    geoms = (
+        Geom("cylinder", (r, h_body / 2), (0.0, 0.0, h_body / 2), rgba=white),
+        Geom("cylinder", (0.013, 0.012), (0.0, 0.0, h_body + 0.012), rgba=white),
+        # trigger head: a box on top, offset forward, and a nozzle
+        Geom("box", (0.030, 0.014, 0.020), (0.012, 0.0, h_body + 0.044), rgba=(0.2, 0.5, 0.9, 1.0)),
+        Geom("box", (0.006, 0.010, 0.018), (0.030, 0.0, h_body + 0.010), rgba=(0.2, 0.5, 0.9, 1.0)),
+    )
+    h = h_body + 0.064
+    return ObjectModel("spray_bottle", common_pb2.OBJECT_CLASS_BOTTLE, 0.22, geoms,
+                       (0.042 + r, 2 * r, h), radius=r, height=h)
+
+
+def _sock_ball() -> ObjectModel:
+    a, b, c = 0.036, 0.032, 0.028
+    return ObjectModel("sock_ball", common_pb2.OBJECT_CLASS_BALL, 0.045,
+                       (Geom("ellipsoid", (a, b, c), (0.0, 0.0, c), rgba=(0.5, 0.3, 0.3, 1.0)),),
+                       (2 * a, 2 * b, 2 * c), radius=b, height=2 * c, soft=0.02)
+
+
+def _doll() -> ObjectModel:
+    skin = (0.95, 0.8, 0.7, 1.0)
+    dress = (0.9, 0.3, 0.5, 1.0)
+    geoms = (
+        Geom("ellipsoid", (0.028, 0.022, 0.032), (0.0, 0.0, 0.032), rgba=dress),  # body
+        Geom("sphere", (0.022,), (0.0, 0.0, 0.084), rgba=skin),  # head
+        Geom("capsule", (0.008, 0.018), (0.0, 0.031, 0.040), _quat_axis_angle((1, 0, 0), 0.5),
+             rgba=skin),  # arms
+        Geom("capsule", (0.008, 0.018), (0.0, -0.031, 0.040), _quat_axis_angle((1, 0, 0), -0.5),
+             rgba=skin),
+    )
+    return ObjectModel("doll", common_pb2.OBJECT_CLASS_BALL, 0.07, geoms, (0.056, 0.080, 0.106),
+                       radius=0.026, height=0.106)
+
+
+def _qmul(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float, float]:
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return (
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+    )
+
+
+CATALOGUE = {
+    "bottle": _bottle,
+    "bowl": _bowl,
+    "ball": _ball,
+    "spray_bottle": _spray_bottle,
+    "sock_ball": _sock_ball,
+    "doll": _doll,
+}
+#: The paper's three training classes (section 5).
+PAPER_OBJECTS = ("bottle", "bowl", "ball")
+
+
+def make_object(name: str) -> ObjectModel:
+    try:
+        return CATALOGUE[name]()
+    except KeyError:
+        raise InvalidArgument(
+            f"unknown object {name!r}: expected one of {sorted(CATALOGUE)} or 'mesh' "
+            "(with mesh_path, scale and mass)"
+        ) from None
+
+
+# ---------------------------------------------------------------- user meshes
+_MESH_CACHE: dict[tuple, ObjectModel] = {}
+
+
+def _read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices and triangles of an OBJ or STL file (trimesh), with clear errors."""
+    try:
+        import trimesh
+    except ImportError:  # pragma: no cover - trimesh is in the sim extra
+        trimesh = None
+    if trimesh is not None:
+        try:
+            mesh = trimesh.load(str(path), force="mesh", process=True)
+        except Exception as exc:  # trimesh raises many types
+            raise InvalidArgument(f"mesh {str(path)!r} could not be loaded: {exc}") from exc
+        v = np.asarray(mesh.vertices, dtype=float)
+        f = np.asarray(mesh.faces, dtype=np.int64)
+    else:
+        v, f = _read_obj_minimal(path)
+    if v.ndim != 2 or v.shape[0] < 4 or f.ndim != 2 or f.shape[0] < 4:
+        raise InvalidArgument(f"mesh {str(path)!r} has no usable triangles (vertices {v.shape}, "
+                              f"faces {f.shape})")
+    if not np.all(np.isfinite(v)):
+        raise InvalidArgument(f"mesh {str(path)!r} has non-finite vertices")
+    return v, f
+
+
+def _read_obj_minimal(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    vs, fs = [], []
+    for line in path.read_text(errors="replace").splitlines():
+        parts = line.split()
+        if not parts:
+            continue
+        if parts[0] == "v":
+            vs.append([float(x) for x in parts[1:4]])
+        elif parts[0] == "f":
+            idx = [int(p.split("/")[0]) - 1 for p in parts[1:]]
+            for k in range(1, len(idx) - 1):
+                fs.append([idx[0], idx[k], idx[k + 1]])
+    return np.array(vs, dtype=float), np.array(fs, dtype=np.int64)
+
+
+def load_mesh_object(path: str, scale: float, mass: float, object_class: int,
+                     *, max_hulls: int = 16, threshold: float = 0.08) -> ObjectModel:
+    """A user object from an OBJ/STL file: scaled, recentred so that its footprint
+    centre is the origin and it rests on z = 0, and decomposed into convex pieces
+    with ``coacd`` (cached per file content and parameters).
+
+    Raises InvalidArgument for a missing or unreadable file, a bad scale or mass, or
+    a mesh larger than 0.4 m (the hands cannot hold it)."""
+    if not path:
+        raise InvalidArgument("object 'mesh' needs mesh_path (an OBJ or STL file)")
+    p = Path(path)
+    if p.suffix.lower() not in (".obj", ".stl"):
+        raise InvalidArgument(f"mesh_path {path!r} must be an .obj or .stl file")
+    if not p.is_file():
+        raise InvalidArgument(f"mesh_path {path!r} does not exist or is not a file")
+    scale = 1.0 if scale == 0 else float(scale)
+    if not (math.isfinite(scale) and 0 < scale <= 100):
+        raise InvalidArgument(f"scale must be in (0, 100], got {scale}")
+    mass = float(mass)
+    if not (math.isfinite(mass) and 0.005 <= mass <= 3.0):
+        raise InvalidArgument(f"mass must be in [0.005, 3] kg for a graspable object, got {mass}")
+    if object_class not in (common_pb2.OBJECT_CLASS_BOTTLE, common_pb2.OBJECT_CLASS_BOWL,
+                            common_pb2.OBJECT_CLASS_BALL, common_pb2.OBJECT_CLASS_OTHER):
+        raise InvalidArgument("object_class of a mesh must be set (BOTTLE, BOWL, BALL or OTHER)")
+    digest = hashlib.sha256(p.read_bytes()).hexdigest()[:16]
+    key = (digest, scale, mass, object_class, max_hulls, threshold)
+    if key in _MESH_CACHE:
+        return _MESH_CACHE[key]
+    v, f = _read_mesh(p)
+    v = v * scale
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    centre = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
+    v = v - centre
+    ext = hi - lo
+    if ext.max() > 0.4 or ext.min() < 0.005:
+        raise InvalidArgument(
+            f"mesh {path!r} scaled by {scale} is {np.round(ext, 4).tolist()} m; objects must be "
+            "between 5 mm and 0.4 m in every direction (check the scale: OBJ/STL have no units)")
+    try:
+        import coacd
+
+        coacd.set_log_level("error")
+        parts = coacd.run_coacd(coacd.Mesh(v, f), threshold=threshold, max_convex_hull=max_hulls,
+                                seed=0)
+    except Exception as exc:
+        raise InvalidArgument(f"convex decomposition of {path!r} failed: {exc}") from exc
+    if not parts:
+        raise InvalidArgument(f"convex decomposition of {path!r} produced no pieces")
+    meshes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    geoms = []
+    for i, (pv, pf) in enumerate(parts):
+        name = f"mesh_{digest}_{i}"
+        meshes[name] = (np.asarray(pv, dtype=float), np.asarray(pf, dtype=np.int64))
+        geoms.append(Geom("mesh", (), mesh=name, rgba=(0.7, 0.6, 0.5, 1.0)))
+    obj = ObjectModel(f"mesh:{os.path.basename(path)}", int(object_class), mass, tuple(geoms),
+                      (float(ext[0]), float(ext[1]), float(ext[2])), meshes=meshes,
+                      radius=float(min(ext[0], ext[1]) / 2), height=float(ext[2]))
+    _MESH_CACHE[key] = obj
+    return obj

@@ -1,0 +1,222 @@
+"""The oracle: a scripted grasp planner on ground truth (object pose, class, size).
+
+It is the label source for data collection (the joint angles of a successful grasp
+are what the paper's networks regress: section 3, Table 3 "the output ... is the UR5
+arm joint angle") and the upper bound in every success table. For each class and hand
+it chooses the grasp a careful engineer would:
+
+two-finger (XEG-32, jaws close along TCP y, approach along TCP z)
+  ball/sock/doll  top-down, TCP at the centre of mass height, yaw of least wrist motion
+  bottle          side grasp at 45 % of the body height, approach radial from the base
+  bowl            inside (expansion) grasp: closed fingers lowered into the bowl next to
+                  its floor, then opened against the inner wall (the stroke cannot pinch
+                  a 5 mm rim: the closed aperture is 42 mm)
+five-finger (qbSoftHand-like, palm normal = TCP z, fingers along TCP x)
+  ball/sock/doll  palm down over the object, fingers pointing away from the robot
+  bottle          side power grasp at mid-body, fingers wrapping horizontally
+  bowl            rim grasp: palm down over the rim nearest the robot, fingers pointing
+                  into the bowl, thumb outside, wall pinched between them
+
+Joint angles are by closed-form IK (:func:`eyegrasp.kinematics.ik_closest`), each
+pose closest to the previous one, starting from the arm's current configuration.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from eyegrasp import hands
+from eyegrasp import kinematics as kin
+from eyegrasp.errors import FailedPrecondition, InvalidArgument
+from eyegrasp.v1 import common_pb2
+
+from . import mjcf
+
+__all__ = ["GraspPlanResult", "plan_grasp"]
+
+
+@dataclass
+class GraspPlanResult:
+    object: str
+    object_class: int
+    strategy: str
+    T_pregrasp: np.ndarray
+    T_grasp: np.ndarray
+    T_lift: np.ndarray
+    T_place_above: np.ndarray
+    T_place: np.ndarray
+    pregrasp_q: np.ndarray
+    grasp_q: np.ndarray
+    lift_q: np.ndarray
+    place_above_q: np.ndarray
+    place_q: np.ndarray
+    close_force: float
+    grip_by_opening: bool = False  # inside grasp: "close" means open the jaws
+
+
+def _rz(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _frame(z: np.ndarray, x_hint: np.ndarray) -> np.ndarray:
+    """Rotation with z axis ``z`` and x axis as close as possible to ``x_hint``."""
+    z = z / np.linalg.norm(z)
+    x = x_hint - np.dot(x_hint, z) * z
+    x = x / np.linalg.norm(x)
+    y = np.cross(z, x)
+    return np.column_stack([x, y, z])
+
+
+def _T(R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = p
+    return T
+
+
+def _candidates(world, name: str, hand: str) -> tuple[str, list[tuple[np.ndarray, np.ndarray]], float, bool]:
+    """(strategy, [(T_grasp, approach)], close force, grip_by_opening)."""
+    st = {o.name: o for o in world.object_states()}
+    if name not in st:
+        raise InvalidArgument(f"no object {name!r} in the scene: have {sorted(st)}")
+    o = st[name]
+    m = world.object_model(name)
+    com = world.data.xipos[world._obj_body[name]].copy()
+    T_obj = o.T_base_object
+    up = T_obj[:3, 2]
+    if up[2] < 0.9 and o.object_class in (common_pb2.OBJECT_CLASS_BOTTLE, common_pb2.OBJECT_CLASS_BOWL):
+        raise FailedPrecondition(f"object {name!r} is not upright (tilted "
+                                 f"{math.degrees(math.acos(np.clip(up[2], -1, 1))):.0f} deg); "
+                                 "the oracle plans upright bottles and bowls only")
+    base_xy = T_obj[:2, 3]
+    radial = np.array([base_xy[0], base_xy[1], 0.0])
+    radial /= max(np.linalg.norm(radial), 1e-9)  # from the robot base outwards
+    down = np.array([0.0, 0.0, -1.0])
+    cands: list[tuple[np.ndarray, np.ndarray]] = []
+    cls = o.object_class
+    table = mjcf.TABLE_HEIGHT
+    if hand == "two_finger":
+        s = hands.TWO_FINGER
+        if cls == common_pb2.OBJECT_CLASS_BOTTLE:
+            z = 0.45 * min(m.height, 0.17)
+            p = np.array([T_obj[0, 3], T_obj[1, 3], table + z])
+            for tilt in (0.0,):
+                approach = radial.copy()
+                R = _frame(approach, np.array([0.0, 0.0, -1.0]))
+                del tilt
+                cands.append((_T(R, p), approach))
+            return "side", cands, 0.9, False
+        if cls == common_pb2.OBJECT_CLASS_BOWL:
+            # fingers closed (outer faces 66 mm apart) down next to the floor, then opened
+            floor_top = table + 0.013
+            tip_clear = 0.006
+            p = np.array([T_obj[0, 3], T_obj[1, 3], floor_top + tip_clear + s.pad_length / 2])
+            for yaw in np.linspace(0, math.pi, 6, endpoint=False):
+                R = _frame(down, _rz(yaw) @ radial)
+                cands.append((_T(R, p), down))
+            return "inside", cands, 1.0, True
+        # ball-like: top-down at the centre of mass height (pads centred on it), but keep
+        # the fingertips 4 mm above the table
+        zc = max(com[2], table + 0.004 + s.pad_length / 2)
+        p = np.array([com[0], com[1], zc])
+        for yaw in np.linspace(0, math.pi, 8, endpoint=False):
+            R = _frame(down, _rz(yaw) @ radial)
+            cands.append((_T(R, p), down))
+        return "top-down", cands, 0.6, False
+    # five-finger
+    f = hands.FIVE_FINGER
+    palm_to_tcp = f.tcp_standoff - f.palm_thickness / 2  # palm face -> TCP along approach
+    if cls == common_pb2.OBJECT_CLASS_BOTTLE:
+        z = table + 0.5 * min(m.height, 0.16)
+        centre = np.array([T_obj[0, 3], T_obj[1, 3], z])
+        r = m.radius
+        cands_out = []
+        for side in (1.0, -1.0):
+            approach = radial.copy()
+            # palm face 3 mm off the bottle surface
+            p = centre - approach * (r + 0.003 - palm_to_tcp)
+            tangent = side * np.cross(np.array([0.0, 0.0, 1.0]), approach)
+            R = _frame(approach, tangent)
+            cands_out.append((_T(R, p), approach))
+        return "side-wrap", cands_out, 0.9, False
+    if cls == common_pb2.OBJECT_CLASS_BOWL:
+        rim_r = m.radius - 0.0025
+        rim_z = table + m.height
+        rim = np.array([T_obj[0, 3], T_obj[1, 3], 0.0]) - radial * rim_r
+        # palm face 6 mm above the rim; fingers point into the bowl (radially outward
+        # from the robot), thumb base outside the rim
+        p = np.array([rim[0], rim[1], rim_z + 0.006 + palm_to_tcp]) + radial * 0.010
+        R = _frame(down, radial)
+        return "rim", [(_T(R, p), down)], 1.0, False
+    # ball-like: palm down, palm face 2 mm above the top of the object
+    top = table + o.size[2]
+    # TCP = palm face + palm_to_tcp along the approach (down)
+    p = np.array([com[0], com[1], top + 0.002 - palm_to_tcp])
+    cands = []
+    for yaw in (0.0, 0.4, -0.4):
+        R = _frame(down, _rz(yaw) @ radial)
+        cands.append((_T(R, p), down))
+    return "top-down", cands, 0.8, False
+
+
+def _ik_chain(Ts: list[np.ndarray], q_ref: np.ndarray, T_ft: np.ndarray) -> list[np.ndarray] | None:
+    out = []
+    q = q_ref
+    for T in Ts:
+        try:
+            q = kin.ik_closest(T, q, T_ft)
+        except InvalidArgument:
+            return None
+        out.append(q)
+    return out
+
+
+def plan_grasp(world, name: str = "target", hand: str | None = None) -> GraspPlanResult:
+    """Plan a grasp of object ``name`` for ``hand`` (default: the scene's hand)."""
+    world._require_built()
+    hand = hand or world.built.hand
+    if hand not in hands.T_FLANGE_TCP:
+        raise InvalidArgument(f"unknown hand {hand!r}")
+    strategy, cands, force, by_opening = _candidates(world, name, hand)
+    T_ft = hands.T_FLANGE_TCP[hand]
+    q0 = world._q_hold.copy()
+    o = {s.name: s for s in world.object_states()}[name]
+    obj_xy = o.T_base_object[:2, 3]
+    best = None
+    for T_g, approach in cands:
+        pre_d = 0.10
+        T_pre = T_g.copy()
+        T_pre[:3, 3] = T_g[:3, 3] - approach * pre_d
+        T_lift = T_g.copy()
+        T_lift[2, 3] += 0.15
+        # place: rotate the grasp about the base z axis to the place area's azimuth
+        az_o = math.atan2(obj_xy[1], obj_xy[0])
+        pc = mjcf.PLACE_CENTRE
+        az_p = math.atan2(pc[1], pc[0])
+        Rz = _rz(az_p - az_o)
+        off = T_g[:3, 3] - np.array([obj_xy[0], obj_xy[1], mjcf.TABLE_HEIGHT])
+        T_place = _T(Rz @ T_g[:3, :3], np.array([pc[0], pc[1], mjcf.TABLE_HEIGHT]) + Rz @ off)
+        T_place[2, 3] += 0.02
+        T_pa = T_place.copy()
+        T_pa[2, 3] += 0.13
+        qs = _ik_chain([T_pre, T_g, T_lift], q0, T_ft)
+        if qs is None:
+            continue
+        qp = _ik_chain([T_pa, T_place], qs[2], T_ft)
+        if qp is None:
+            continue
+        if not all(np.all(kin.in_limits(q)) for q in qs + qp):
+            continue
+        # cost: joint travel, penalising large wrist-3 turns
+        cost = float(np.linalg.norm(qs[0] - q0) + np.linalg.norm(qp[0] - qs[2]))
+        if best is None or cost < best[0]:
+            best = (cost, T_pre, T_g, T_lift, T_pa, T_place, qs, qp)
+    if best is None:
+        raise FailedPrecondition(f"no reachable {strategy} grasp of {name!r} for the {hand} hand")
+    _, T_pre, T_g, T_lift, T_pa, T_place, qs, qp = best
+    return GraspPlanResult(name, o.object_class, strategy, T_pre, T_g, T_lift, T_pa, T_place,
+                           qs[0], qs[1], qs[2], qp[0], qp[1], force, by_opening)
