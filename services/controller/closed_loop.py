@@ -1,0 +1,183 @@
+"""The digital observer-based tracker of Figure 12 in closed loop with the delayed plant.
+
+Per sample k (T-periodic, eq. 14-19): the measurement y(kT) = C x(kT - tau_o) (eq. 23)
+enters the current estimator x_bar(k) = G x_hat(k-1) + H u(k-1),
+x_hat(k) = x_bar(k) + Ld (y(kT) - C x_bar(k)); the control u(kT) = -Kd x_hat(k) +
+Ed r*(kT), r*(kT) = r(kT + T) (eq. 14, 17), is held and reaches the plant at
+kT + tau_i. The plant (:mod:`services.controller.plant`) runs on the fine grid.
+
+Reference inputs (the paper names Types 1 and 2 but does not define them):
+
+- Type 1, smooth multi-sine: r1(t) = 0.5 sin(0.5 pi t), r2(t) = 0.3 sin(pi t) + 0.1 sin(3 pi t) rad.
+- Type 2, square steps: r1(t) = +0.3 rad on [2j, 2j+2) for even j, -0.3 rad for odd j;
+  r2(t) = -0.2 rad on [3j, 3j+3) for even j, +0.2 rad for odd j.
+
+Metrics, over the grid t = jT/10 (samples and intersample ripple; ``metric_substeps``),
+of the joint angles q(t) = C x(t) (undelayed) against r(t): max error (max over time and joints of |q - r|), RMS error,
+held time (the first time the error exceeds ``diverge_threshold``, default pi/2 rad: tracking is lost, or
+the duration if it never does) and bounded (it never did, and the state stayed finite).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from eyegrasp.errors import InvalidArgument
+from services.controller.design import DigitalDesign
+from services.controller.plant import UR5_TORQUE_LIMIT, Delays, FineGridPlant, PlantParams
+
+ReferenceFn = Callable[[np.ndarray], np.ndarray]
+
+
+def reference_type1(t: np.ndarray) -> np.ndarray:
+    t = np.asarray(t, dtype=float)
+    return np.stack([0.5 * np.sin(0.5 * np.pi * t),
+                     0.3 * np.sin(np.pi * t) + 0.1 * np.sin(3 * np.pi * t)], axis=-1)
+
+
+def reference_type2(t: np.ndarray) -> np.ndarray:
+    t = np.asarray(t, dtype=float)
+    s1 = np.where(np.floor(t / 2.0) % 2 == 0, 1.0, -1.0)
+    s2 = np.where(np.floor(t / 3.0) % 2 == 0, 1.0, -1.0)
+    return np.stack([0.3 * s1, -0.2 * s2], axis=-1)
+
+
+REFERENCES: dict[int, ReferenceFn] = {1: reference_type1, 2: reference_type2}
+
+
+def reference(kind: int) -> ReferenceFn:
+    if kind not in REFERENCES:
+        raise InvalidArgument(f"reference type must be 1 or 2, got {kind!r}")
+    return REFERENCES[kind]
+
+
+class PaperTracker:
+    """Digital tracker + current estimator of Figure 12 with the redesigned gains (eq. 14-19)."""
+
+    kind = "paper"
+
+    def __init__(self, d: DigitalDesign) -> None:
+        self.design = d
+        n = d.G.shape[0]
+        IL = np.eye(n) - d.Ld @ d.model.C
+        self._Ax = IL @ d.G
+        self._Au = IL @ d.H
+        self._Ld, self._Kd, self._Ed = d.Ld, d.Kd, d.Ed
+        self.preview = d.T  # r_next = r(kT + T), eq. 17
+        self.reset()
+
+    def reset(self) -> None:
+        n, m = self.design.G.shape[0], self.design.H.shape[1]
+        self.x_hat = np.zeros(n)
+        self.u_prev = np.zeros(m)
+        self.k = 0
+
+    def step(self, y: np.ndarray, r_next: np.ndarray) -> np.ndarray:
+        """u(kT) from y(kT) and r*(kT) = r(kT + preview)."""
+        self.x_hat = self._Ax @ self.x_hat + self._Au @ self.u_prev + self._Ld @ y
+        u = self._Ed @ r_next - self._Kd @ self.x_hat
+        self.u_prev = u
+        self.k += 1
+        return u
+
+
+@dataclass
+class Metrics:
+    max_error: float
+    rms_error: float
+    held_time: float
+    bounded: bool
+
+
+@dataclass
+class Result:
+    metrics: Metrics
+    t: np.ndarray
+    y: np.ndarray  # q(kT), (K+1, 2)
+    r: np.ndarray  # (K+1, 2)
+    u: np.ndarray  # (K, 2) torques u(kT)
+    backend: str = ""
+    extra: dict = field(default_factory=dict)
+
+
+def metrics_from(t: np.ndarray, y: np.ndarray, r: np.ndarray, threshold: float, finite_until: int) -> Metrics:
+    e = np.abs(y[:finite_until] - r[:finite_until]).max(axis=1) if finite_until else np.zeros(1)
+    over = np.nonzero(~(e <= threshold))[0]
+    bounded = over.size == 0 and finite_until == len(t)
+    held = float(t[over[0]]) if over.size else float(t[finite_until - 1]) if not bounded else float(t[-1])
+    ef = e[np.isfinite(e)]
+    return Metrics(max_error=float(ef.max()) if ef.size else math.inf,
+                   rms_error=float(np.sqrt(np.mean((y[:finite_until] - r[:finite_until]) ** 2))),
+                   held_time=held, bounded=bool(bounded))
+
+
+def simulate(tracker, delays: Delays = Delays(), ref: int | ReferenceFn = 1, duration: float = 10.0, *,  # type: ignore[no-untyped-def]
+             substeps: int = 100, coriolis: str = "paper", params: PlantParams = PlantParams(),
+             linear: tuple[np.ndarray, np.ndarray] | None = None, saturate: bool = False,
+             diverge_threshold: float = math.pi / 2, x0: np.ndarray | None = None, xmax: float = 1e6,
+             use_c: bool | None = None, metric_substeps: int = 10) -> Result:
+    """Run ``tracker`` (PaperTracker or a delay-compensating one) against the fine-grid plant."""
+    if not (math.isfinite(duration) and duration > 0):
+        raise InvalidArgument(f"duration must be > 0 s, got {duration!r}")
+    if not (math.isfinite(diverge_threshold) and diverge_threshold > 0):
+        raise InvalidArgument(f"diverge_threshold must be > 0 rad, got {diverge_threshold!r}")
+    rfun = reference(ref) if isinstance(ref, int) else ref
+    T = tracker.design.T
+    K = int(round(duration / T))
+    if K < 1 or K > 10_000_000 // max(substeps, 1):
+        raise InvalidArgument(f"duration / T = {duration / T:.0f} samples is out of range")
+    plant = FineGridPlant(T, K, delays, substeps=substeps, params=params, coriolis=coriolis,
+                          linear=linear, x0=x0, xmax=xmax, use_c=use_c)
+    tracker.reset()
+    t = np.arange(K + 1) * T
+    r = rfun(t)
+    r_prev = rfun(t + tracker.preview)
+    U = np.zeros((K, 2))
+    lim = UR5_TORQUE_LIMIT
+    alive = K + 1
+    for k in range(K):
+        u = tracker.step(plant.output(k), r_prev[k])
+        if saturate:
+            u = np.clip(u, -lim, lim)
+        if not np.isfinite(u).all():
+            alive = k + 1
+            break
+        U[k] = u
+        plant.apply(k, u)
+        if not plant.advance(k + 1):
+            alive = min(plant.n // plant.M + 1, K + 1)
+            break
+    Xs = plant.X[:: plant.M]
+    y = np.stack([Xs[:, 0], Xs[:, 2]], axis=1)
+    y[alive:] = np.nan
+    # metrics on the grid T / metric_substeps: both the samples and the intersample ripple count
+    stride = max(1, plant.M // metric_substeps)
+    n_alive = min(plant.n, (alive - 1) * plant.M)
+    tf = np.arange(0, K * plant.M + 1, stride) * plant.h
+    Xf = plant.X[::stride]
+    yf = np.stack([Xf[:, 0], Xf[:, 2]], axis=1)
+    m = metrics_from(tf, yf, rfun(tf), diverge_threshold, n_alive // stride + 1)
+    return Result(metrics=m, t=t, y=y, r=r, u=U, backend=plant.backend)
+
+
+def exact_discrete_loop(tracker: PaperTracker, ref: int | ReferenceFn, duration: float) -> Result:
+    """Delay-free loop of the exact ZOH model x(k+1) = G x(k) + H u(k), y = C x (no fine grid)."""
+    d = tracker.design
+    rfun = reference(ref) if isinstance(ref, int) else ref
+    K = int(round(duration / d.T))
+    t = np.arange(K + 1) * d.T
+    r, r_prev = rfun(t), rfun(t + tracker.preview)
+    tracker.reset()
+    x = np.zeros(d.G.shape[0])
+    ys, U = [d.model.C @ x], np.zeros((K, d.H.shape[1]))
+    for k in range(K):
+        u = tracker.step(d.model.C @ x, r_prev[k])
+        U[k] = u
+        x = d.G @ x + d.H @ u
+        ys.append(d.model.C @ x)
+    y = np.array(ys)
+    return Result(metrics=metrics_from(t, y, r, 1.0, K + 1), t=t, y=y, r=r, u=U, backend="exact")
