@@ -117,7 +117,7 @@ class DesignRequest(_message.Message):
     def __init__(self, model_id: _Optional[str] = ..., sample_time: _Optional[float] = ..., Qc: _Optional[_Union[Matrix, _Mapping]] = ..., Rc: _Optional[_Union[Matrix, _Mapping]] = ..., Qo: _Optional[_Union[Matrix, _Mapping]] = ..., Ro: _Optional[_Union[Matrix, _Mapping]] = ..., kind: _Optional[_Union[DesignKind, str]] = ..., tau_i: _Optional[float] = ..., tau_o: _Optional[float] = ...) -> None: ...
 
 class DesignResponse(_message.Message):
-    __slots__ = ("design_id", "Kc", "Ec", "Lc", "Kd", "Ed", "Ld", "poles_re", "poles_im", "spectral_radius")
+    __slots__ = ("design_id", "Kc", "Ec", "Lc", "Kd", "Ed", "Ld", "poles_re", "poles_im", "spectral_radius", "reference_preview", "kind")
     DESIGN_ID_FIELD_NUMBER: _ClassVar[int]
     KC_FIELD_NUMBER: _ClassVar[int]
     EC_FIELD_NUMBER: _ClassVar[int]
@@ -128,6 +128,8 @@ class DesignResponse(_message.Message):
     POLES_RE_FIELD_NUMBER: _ClassVar[int]
     POLES_IM_FIELD_NUMBER: _ClassVar[int]
     SPECTRAL_RADIUS_FIELD_NUMBER: _ClassVar[int]
+    REFERENCE_PREVIEW_FIELD_NUMBER: _ClassVar[int]
+    KIND_FIELD_NUMBER: _ClassVar[int]
     design_id: str
     Kc: Matrix
     Ec: Matrix
@@ -138,10 +140,12 @@ class DesignResponse(_message.Message):
     poles_re: _containers.RepeatedScalarFieldContainer[float]
     poles_im: _containers.RepeatedScalarFieldContainer[float]
     spectral_radius: float
-    def __init__(self, design_id: _Optional[str] = ..., Kc: _Optional[_Union[Matrix, _Mapping]] = ..., Ec: _Optional[_Union[Matrix, _Mapping]] = ..., Lc: _Optional[_Union[Matrix, _Mapping]] = ..., Kd: _Optional[_Union[Matrix, _Mapping]] = ..., Ed: _Optional[_Union[Matrix, _Mapping]] = ..., Ld: _Optional[_Union[Matrix, _Mapping]] = ..., poles_re: _Optional[_Iterable[float]] = ..., poles_im: _Optional[_Iterable[float]] = ..., spectral_radius: _Optional[float] = ...) -> None: ...
+    reference_preview: float
+    kind: DesignKind
+    def __init__(self, design_id: _Optional[str] = ..., Kc: _Optional[_Union[Matrix, _Mapping]] = ..., Ec: _Optional[_Union[Matrix, _Mapping]] = ..., Lc: _Optional[_Union[Matrix, _Mapping]] = ..., Kd: _Optional[_Union[Matrix, _Mapping]] = ..., Ed: _Optional[_Union[Matrix, _Mapping]] = ..., Ld: _Optional[_Union[Matrix, _Mapping]] = ..., poles_re: _Optional[_Iterable[float]] = ..., poles_im: _Optional[_Iterable[float]] = ..., spectral_radius: _Optional[float] = ..., reference_preview: _Optional[float] = ..., kind: _Optional[_Union[DesignKind, str]] = ...) -> None: ...
 
 class SimulateRequest(_message.Message):
-    __slots__ = ("design_id", "design", "tau_i", "tau_o", "tau_s", "reference", "duration", "include_trajectories", "saturate", "coriolis")
+    __slots__ = ("design_id", "design", "tau_i", "tau_o", "tau_s", "reference", "duration", "include_trajectories", "saturate", "coriolis", "diverge_threshold")
     DESIGN_ID_FIELD_NUMBER: _ClassVar[int]
     DESIGN_FIELD_NUMBER: _ClassVar[int]
     TAU_I_FIELD_NUMBER: _ClassVar[int]
@@ -152,6 +156,7 @@ class SimulateRequest(_message.Message):
     INCLUDE_TRAJECTORIES_FIELD_NUMBER: _ClassVar[int]
     SATURATE_FIELD_NUMBER: _ClassVar[int]
     CORIOLIS_FIELD_NUMBER: _ClassVar[int]
+    DIVERGE_THRESHOLD_FIELD_NUMBER: _ClassVar[int]
     design_id: str
     design: DesignRequest
     tau_i: float
@@ -162,7 +167,8 @@ class SimulateRequest(_message.Message):
     include_trajectories: bool
     saturate: bool
     coriolis: CoriolisForm
-    def __init__(self, design_id: _Optional[str] = ..., design: _Optional[_Union[DesignRequest, _Mapping]] = ..., tau_i: _Optional[float] = ..., tau_o: _Optional[float] = ..., tau_s: _Optional[float] = ..., reference: _Optional[_Union[ReferenceType, str]] = ..., duration: _Optional[float] = ..., include_trajectories: _Optional[bool] = ..., saturate: _Optional[bool] = ..., coriolis: _Optional[_Union[CoriolisForm, str]] = ...) -> None: ...
+    diverge_threshold: float
+    def __init__(self, design_id: _Optional[str] = ..., design: _Optional[_Union[DesignRequest, _Mapping]] = ..., tau_i: _Optional[float] = ..., tau_o: _Optional[float] = ..., tau_s: _Optional[float] = ..., reference: _Optional[_Union[ReferenceType, str]] = ..., duration: _Optional[float] = ..., include_trajectories: _Optional[bool] = ..., saturate: _Optional[bool] = ..., coriolis: _Optional[_Union[CoriolisForm, str]] = ..., diverge_threshold: _Optional[float] = ...) -> None: ...
 
 class Metrics(_message.Message):
     __slots__ = ("max_error", "rms_error", "held_time", "bounded")
@@ -199,7 +205,7 @@ class SimulateResponse(_message.Message):
     def __init__(self, metrics: _Optional[_Union[Metrics, _Mapping]] = ..., trajectories: _Optional[_Union[Trajectories, _Mapping]] = ..., design_id: _Optional[str] = ...) -> None: ...
 
 class ToleranceSweepRequest(_message.Message):
-    __slots__ = ("design_id", "design", "tau_i", "tau_o", "reference", "duration", "max_tau_s", "tolerance", "coriolis")
+    __slots__ = ("design_id", "design", "tau_i", "tau_o", "reference", "duration", "max_tau_s", "tolerance", "coriolis", "check_linear")
     DESIGN_ID_FIELD_NUMBER: _ClassVar[int]
     DESIGN_FIELD_NUMBER: _ClassVar[int]
     TAU_I_FIELD_NUMBER: _ClassVar[int]
@@ -209,6 +215,7 @@ class ToleranceSweepRequest(_message.Message):
     MAX_TAU_S_FIELD_NUMBER: _ClassVar[int]
     TOLERANCE_FIELD_NUMBER: _ClassVar[int]
     CORIOLIS_FIELD_NUMBER: _ClassVar[int]
+    CHECK_LINEAR_FIELD_NUMBER: _ClassVar[int]
     design_id: str
     design: DesignRequest
     tau_i: float
@@ -218,7 +225,8 @@ class ToleranceSweepRequest(_message.Message):
     max_tau_s: float
     tolerance: float
     coriolis: CoriolisForm
-    def __init__(self, design_id: _Optional[str] = ..., design: _Optional[_Union[DesignRequest, _Mapping]] = ..., tau_i: _Optional[float] = ..., tau_o: _Optional[float] = ..., reference: _Optional[_Union[ReferenceType, str]] = ..., duration: _Optional[float] = ..., max_tau_s: _Optional[float] = ..., tolerance: _Optional[float] = ..., coriolis: _Optional[_Union[CoriolisForm, str]] = ...) -> None: ...
+    check_linear: bool
+    def __init__(self, design_id: _Optional[str] = ..., design: _Optional[_Union[DesignRequest, _Mapping]] = ..., tau_i: _Optional[float] = ..., tau_o: _Optional[float] = ..., reference: _Optional[_Union[ReferenceType, str]] = ..., duration: _Optional[float] = ..., max_tau_s: _Optional[float] = ..., tolerance: _Optional[float] = ..., coriolis: _Optional[_Union[CoriolisForm, str]] = ..., check_linear: _Optional[bool] = ...) -> None: ...
 
 class SweepPoint(_message.Message):
     __slots__ = ("tau_s", "metrics", "linear_stable")

@@ -73,8 +73,8 @@ def check_sample_time(T: float) -> float:
 
 
 #: Default weights of the study (Table 1 analogue): Qc/Rc and the observer's Qo/Ro scale.
-DEFAULT_QC = 1e11
-DEFAULT_QO = 1e10
+DEFAULT_QC = 1e10
+DEFAULT_QO = 5.5e6
 
 
 @dataclass(frozen=True)
