@@ -186,3 +186,35 @@ def tabletop_scene(seed: int = 0, n_objects: int = 1, classes: tuple[str, ...] =
     eye = np.array([0.15, 0.0, 0.45]) + rng.uniform(-0.02, 0.02, 3)
     T = look_at(eye, np.array([0.5, 0.0, 0.05]))
     return render(shapes, T, K), shapes
+
+
+def render_board(cols: int, rows: int, square: float, T_base_board: np.ndarray,
+                 T_base_camera: np.ndarray, K: Intrinsics | None = None, supersample: int = 3,
+                 background: int = 90) -> np.ndarray:
+    """Grey-scale-as-RGB image (H, W, 3) uint8 of a chessboard lying in the board's
+    z = 0 plane: ``cols`` x ``rows`` inner corners, origin at the first inner corner, x
+    along the columns; a white margin of one square around the pattern. Each pixel is
+    the mean of ``supersample``^2 rays (anti-aliasing, for sub-pixel corners)."""
+    K = K or d435_intrinsics()
+    k = int(supersample)
+    T_bc = np.linalg.inv(T_base_board) @ T_base_camera      # camera pose in the board frame
+    R, o = T_bc[:3, :3], T_bc[:3, 3]
+    acc = np.zeros((K.height, K.width))
+    u, v = np.meshgrid(np.arange(K.width, dtype=float), np.arange(K.height, dtype=float))
+    for a in range(k):
+        for b in range(k):
+            du, dv = (a + 0.5) / k - 0.5, (b + 0.5) / k - 0.5
+            d = np.stack([(u + du - K.cx) / K.fx, (v + dv - K.cy) / K.fy, np.ones_like(u)], -1)
+            d = d @ R.T
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = -o[2] / d[..., 2]
+            x, y = o[0] + t * d[..., 0], o[1] + t * d[..., 1]
+            i, j = np.floor(x / square), np.floor(y / square)
+            inside = (t > 0) & (i >= -1) & (i <= cols - 1) & (j >= -1) & (j <= rows - 1)
+            margin = (t > 0) & (x >= -2 * square) & (x <= (cols + 1) * square) & \
+                (y >= -2 * square) & (y <= (rows + 1) * square)
+            val = np.where(margin, 255.0, float(background))
+            val = np.where(inside & ((i + j) % 2 == 0), 0.0, val)
+            acc += val
+    g = np.clip(np.rint(acc / (k * k)), 0, 255).astype(np.uint8)
+    return np.repeat(g[..., None], 3, axis=2)

@@ -1,0 +1,355 @@
+"""Hand-eye calibration of the wrist camera: ``T_flange_camera`` (eye-in-hand).
+
+The arm visits N poses looking at a fixed chessboard; at each, the flange pose
+``A_i = T_base_flange(q_i)`` (forward kinematics) and the board pose in the camera
+``B_i = T_camera_board`` (OpenCV ``findChessboardCornersSB`` + ``solvePnP``) are
+recorded. The unknown ``X = T_flange_camera`` satisfies, for every pair i, j,
+
+    A_i X B_i = A_j X B_j  (= T_base_board, fixed)   ->   (A_j^-1 A_i) X = X (B_j B_i^-1),
+
+the classic AX = XB problem, solved by ``cv2.calibrateHandEye`` with Park and
+Martin's method (``CALIB_HAND_EYE_PARK``: rotation by least squares on the Lie
+algebra, then translation by linear least squares; Tsai, Horaud, Andreff and
+Daniilidis are selectable). The quality without ground truth is the spread of
+``T_base_board`` over the poses.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+import tomllib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from eyegrasp.errors import EyegraspError, FailedPrecondition, InvalidArgument
+from services.perception.frame import Intrinsics
+
+METHODS = {
+    "tsai": cv2.CALIB_HAND_EYE_TSAI,
+    "park": cv2.CALIB_HAND_EYE_PARK,
+    "horaud": cv2.CALIB_HAND_EYE_HORAUD,
+    "andreff": cv2.CALIB_HAND_EYE_ANDREFF,
+    "daniilidis": cv2.CALIB_HAND_EYE_DANIILIDIS,
+}
+
+
+@dataclass(frozen=True)
+class Board:
+    """Chessboard: ``cols`` x ``rows`` inner corners, ``square`` m. Use one odd and one
+    even count of squares (e.g. 9 x 6 inner corners) so its orientation is unique."""
+
+    cols: int = 9
+    rows: int = 6
+    square: float = 0.03
+
+    def __post_init__(self) -> None:
+        if self.cols < 3 or self.rows < 3 or self.cols == self.rows or self.square <= 0:
+            raise InvalidArgument(
+                f"board needs >= 3 x 3 inner corners, cols != rows and square > 0, got {self}")
+
+    def object_points(self) -> np.ndarray:
+        j, i = np.mgrid[0:self.rows, 0:self.cols]
+        return np.c_[i.ravel() * self.square, j.ravel() * self.square,
+                     np.zeros(self.rows * self.cols)].astype(np.float64)
+
+    @property
+    def centre(self) -> np.ndarray:
+        return np.array([(self.cols - 1) * self.square / 2, (self.rows - 1) * self.square / 2, 0])
+
+
+def _T(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = np.asarray(t).ravel()
+    return T
+
+
+def detect_board(rgb: np.ndarray, board: Board, K: Intrinsics) -> np.ndarray | None:
+    """``T_camera_board`` of the chessboard in the image, or None when not found."""
+    gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    ok, corners = cv2.findChessboardCornersSB(
+        gray, (board.cols, board.rows), flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)
+    if not ok:
+        return None
+    corners = corners.reshape(-1, 2).astype(np.float64)
+    dist = np.asarray(K.distortion or np.zeros(5), np.float64)
+    obj = board.object_points()
+    s = board.square
+
+    def solve(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ok, rvec, tvec = cv2.solvePnP(obj, c, K.K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
+        rvec, tvec = cv2.solvePnPRefineLM(obj, c, K.K, dist, rvec, tvec)
+        return rvec, tvec
+
+    # The detector's corner numbering may start at any end of the grid and run in
+    # either direction; a planar grid fits all four numberings equally well. Keep the
+    # numberings that put the board's face (+z) towards the camera, then the one whose
+    # colours match: the square diagonally outside the first corner is black, the one
+    # outside the last corner is white.
+    grid = corners.reshape(board.rows, board.cols, 2)
+    probe = np.array([[-s / 2, -s / 2, 0], [board.cols * s - s / 2, board.rows * s - s / 2, 0]])
+    best = None
+    for g in (grid, grid[::-1, ::-1], grid[::-1], grid[:, ::-1]):
+        c = np.ascontiguousarray(g.reshape(-1, 2))
+        rvec, tvec = solve(c)
+        R, _ = cv2.Rodrigues(rvec)
+        if R[:, 2] @ tvec.ravel() >= 0:  # board seen from behind: a mirrored numbering
+            continue
+        uv, _ = cv2.projectPoints(probe, rvec, tvec, K.K, dist)
+        vals = []
+        for u, v in uv.reshape(-1, 2):
+            ui, vi = int(round(u)), int(round(v))
+            inside = 0 <= vi < gray.shape[0] and 0 <= ui < gray.shape[1]
+            vals.append(float(gray[vi, ui]) if inside else np.nan)
+        if np.isfinite(vals).all() and vals[1] - vals[0] > 40:
+            best = (R, tvec)
+            break
+    if best is None:
+        return None  # orientation ambiguous (probe squares out of view): skip the view
+    return _T(best[0], best[1])
+
+
+def solve_hand_eye(T_base_flange: Sequence[np.ndarray], T_camera_board: Sequence[np.ndarray],
+                   method: str = "park") -> np.ndarray:
+    """``T_flange_camera`` from N >= 3 pose pairs (AX = XB, see the module doc)."""
+    if method not in METHODS:
+        raise InvalidArgument(f"method must be one of {sorted(METHODS)}, got {method!r}")
+    if len(T_base_flange) != len(T_camera_board) or len(T_base_flange) < 3:
+        raise InvalidArgument(
+            f"need >= 3 pose pairs of equal count, got {len(T_base_flange)} flange and "
+            f"{len(T_camera_board)} board poses")
+    R_g2b = [np.asarray(T)[:3, :3] for T in T_base_flange]
+    t_g2b = [np.asarray(T)[:3, 3].reshape(3, 1) for T in T_base_flange]
+    R_t2c = [np.asarray(T)[:3, :3] for T in T_camera_board]
+    t_t2c = [np.asarray(T)[:3, 3].reshape(3, 1) for T in T_camera_board]
+    R, t = cv2.calibrateHandEye(R_g2b, t_g2b, R_t2c, t_t2c, method=METHODS[method])
+    X = _T(R, t)
+    if not np.all(np.isfinite(X)):
+        raise FailedPrecondition("hand-eye solution is not finite: poses too similar "
+                                 "(rotate the wrist about at least two different axes)")
+    return X
+
+
+def rotation_angle(R: np.ndarray) -> float:
+    return float(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)))
+
+
+def pose_error(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
+    """(translation error m, rotation error rad) between two transforms."""
+    d = np.linalg.inv(T_true) @ T_est
+    return float(np.linalg.norm(T_est[:3, 3] - T_true[:3, 3])), rotation_angle(d[:3, :3])
+
+
+def board_spread(X: np.ndarray, T_base_flange: Sequence[np.ndarray],
+                 T_camera_board: Sequence[np.ndarray]) -> tuple[float, float]:
+    """RMS translation (m) and rotation (rad) spread of T_base_board = A X B over poses."""
+    Ts = [A @ X @ B for A, B in zip(T_base_flange, T_camera_board, strict=True)]
+    p = np.array([T[:3, 3] for T in Ts])
+    mean_R = Ts[0][:3, :3]
+    t_rms = float(np.sqrt(((p - p.mean(axis=0)) ** 2).sum(axis=1).mean()))
+    r_rms = float(np.sqrt(np.mean([rotation_angle(mean_R.T @ T[:3, :3]) ** 2 for T in Ts])))
+    return t_rms, r_rms
+
+
+def observation_poses(T_base_target: np.ndarray, n: int, T_flange_camera: np.ndarray,
+                      q_ref: np.ndarray, distance: float = 0.45, max_tilt_deg: float = 30.0,
+                      max_roll_deg: float = 40.0, seed: int = 0,
+                      min_elevation_deg: float = 40.0) -> list[np.ndarray]:
+    """Joint targets of ``n`` camera poses looking at a point from varied directions.
+
+    Directions spread on a cap above the target (elevation >= ``min_elevation_deg``),
+    the optical axis at the target with up to ``max_tilt_deg`` offset and a roll up to
+    ``max_roll_deg`` about it (rotations about several axes make AX = XB
+    well-conditioned). Each camera pose becomes a flange pose with the nominal
+    ``T_flange_camera`` and a joint target by IK closest to ``q_ref``; unreachable
+    ones are skipped.
+    """
+    from eyegrasp.kinematics import Unreachable, ik_closest
+    from services.perception.synthetic import look_at
+
+    rng = np.random.default_rng(seed)
+    target = np.asarray(T_base_target, float)[:3, 3]
+    X_inv = np.linalg.inv(T_flange_camera)
+    out: list[np.ndarray] = []
+    q_prev = np.asarray(q_ref, float)
+    tries = 0
+    while len(out) < n and tries < 50 * n:
+        tries += 1
+        az = rng.uniform(-np.pi, np.pi)
+        el = np.deg2rad(rng.uniform(min_elevation_deg, 85.0))
+        dirn = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        # view from the robot side of the target mostly (reachable)
+        eye = target + distance * dirn
+        aim = target + rng.uniform(-1, 1, 3) * np.tan(np.deg2rad(max_tilt_deg)) * 0.2 * distance
+        T_bc = look_at(eye, aim)
+        roll = np.deg2rad(rng.uniform(-max_roll_deg, max_roll_deg))
+        c, s = np.cos(roll), np.sin(roll)
+        T_bc[:3, :3] = T_bc[:3, :3] @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        try:
+            q = ik_closest(T_bc @ X_inv, q_prev)
+        except (Unreachable, ValueError):
+            continue
+        if np.abs(q - q_ref).max() > 2.0:  # keep the arm in one configuration family
+            continue
+        out.append(q)
+    if len(out) < n:
+        raise FailedPrecondition(f"only {len(out)} of {n} calibration poses are reachable; "
+                                 "move the board closer to the robot or lower --distance")
+    return out
+
+
+@dataclass
+class CalibrationResult:
+    T_flange_camera: np.ndarray
+    used: int
+    skipped: int
+    spread_m: float
+    spread_rad: float
+    method: str
+
+
+def calibrate(move_to: Callable[[np.ndarray], np.ndarray],
+              grab: Callable[[], tuple[np.ndarray, Intrinsics]],
+              joints: Sequence[np.ndarray], board: Board, method: str = "park"
+              ) -> CalibrationResult:
+    """Visit ``joints``; ``move_to(q)`` moves and returns the actual joints, ``grab()``
+    returns (rgb, intrinsics). Poses where the board is not found are skipped."""
+    from eyegrasp.kinematics import fk
+
+    A, B = [], []
+    skipped = 0
+    for q in joints:
+        q_act = move_to(np.asarray(q, float))
+        rgb, K = grab()
+        T_cb = detect_board(rgb, board, K)
+        if T_cb is None:
+            skipped += 1
+            continue
+        A.append(fk(q_act))
+        B.append(T_cb)
+    if len(A) < 3:
+        raise FailedPrecondition(
+            f"the board ({board.cols}x{board.rows} inner corners) was found in only {len(A)} "
+            f"of {len(joints)} views; need >= 3 (is it in view, lit, the right size?)")
+    X = solve_hand_eye(A, B, method)
+    st, sr = board_spread(X, A, B)
+    return CalibrationResult(X, len(A), skipped, st, sr, method)
+
+
+# --- writing the result into the cell config ---------------------------------------
+def write_flange_camera(config_path: str | Path, T: np.ndarray) -> None:
+    """Set ``T_flange_camera`` in ``[services.perception.options]`` of a TOML cell
+    config (text edit that keeps comments; the result is re-parsed and checked)."""
+    from eyegrasp.runtime import atomic_write_text
+
+    path = Path(config_path)
+    text = path.read_text() if path.exists() else ""
+    rows = ", ".join("[" + ", ".join(f"{v:.12g}" for v in r) + "]" for r in np.asarray(T))
+    line = f"T_flange_camera = [{rows}]  # eyegrasp calibrate"
+    header = re.compile(r"^\[services\.perception\.options\]\s*$", re.M)
+    m = header.search(text)
+    if m is None:
+        if not re.search(r"^\[services\.perception\]\s*$", text, re.M):
+            text += "\n[services.perception]\n"
+        text = text.rstrip("\n") + f"\n\n[services.perception.options]\n{line}\n"
+    else:
+        nxt = re.compile(r"^\[", re.M).search(text, m.end())
+        end = nxt.start() if nxt else len(text)
+        body = text[m.end():end]
+        key = re.compile(r"^T_flange_camera\s*=.*$", re.M)
+        body = key.sub(line, body, count=1) if key.search(body) else f"\n{line}" + body
+        text = text[:m.end()] + body + text[end:]
+    data = tomllib.loads(text)
+    got = np.asarray(data["services"]["perception"]["options"]["T_flange_camera"], float)
+    if not np.allclose(got, T, atol=1e-9):
+        raise FailedPrecondition("writing T_flange_camera into the config failed the check")
+    atomic_write_text(path, text)
+
+
+# --- CLI ----------------------------------------------------------------------------
+def calibrate_cli(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="eyegrasp calibrate",
+        description="Hand-eye calibration: move the arm through N poses looking at a "
+                    "chessboard, solve AX = XB, write T_flange_camera into the cell config.")
+    p.add_argument("--config", help="cell config (default: $EYEGRASP_CONFIG or configs/sim_cell.toml)")
+    p.add_argument("--poses", type=int, default=15)
+    p.add_argument("--board", default="9x6", help="inner corners COLSxROWS (default 9x6)")
+    p.add_argument("--square", type=float, default=0.03, help="square size, m")
+    p.add_argument("--target", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                   help="approximate board centre in the base frame, m (default: where the "
+                        "observe pose looks)")
+    p.add_argument("--distance", type=float, default=0.45, help="camera-board distance, m")
+    p.add_argument("--method", choices=sorted(METHODS), default="park")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--write", action="store_true", help="write the result into --config")
+    args = p.parse_args(argv)
+    from eyegrasp import convert
+    from eyegrasp.config import load_config
+    from eyegrasp.service import channel
+    from eyegrasp.v1 import arm_pb2, arm_pb2_grpc
+    from services.perception.cli import _source_from_cell
+    from services.perception.factory import flange_camera_or_default
+
+    try:
+        cols, rows = (int(x) for x in args.board.lower().split("x"))
+        board = Board(cols, rows, args.square)
+        cell = load_config(args.config)
+        source, opts = _source_from_cell(cell, None, {})
+        arm = arm_pb2_grpc.ArmServiceStub(channel(cell.address_of("arm"), cell))
+        import grpc
+
+        def state() -> np.ndarray:
+            try:
+                return convert.joints_from_proto(
+                    arm.GetState(arm_pb2.GetArmStateRequest(), timeout=5).joints)
+            except grpc.RpcError as e:
+                raise EyegraspError(f"arm service: {e.code()} {e.details()}") from None
+
+        def move_to(q: np.ndarray) -> np.ndarray:
+            try:
+                res = arm.MoveJ(arm_pb2.MoveJRequest(q=list(q)), timeout=60)
+            except grpc.RpcError as e:
+                raise EyegraspError(f"arm MoveJ failed: {e.code()} {e.details()}") from None
+            return convert.joints_from_proto(res.state.joints)
+
+        def grab() -> tuple[np.ndarray, Intrinsics]:
+            f = source.grab()
+            return f.rgb, f.intrinsics
+
+        q0 = state()
+        from eyegrasp.kinematics import fk
+
+        X0 = flange_camera_or_default(opts)
+        if args.target is None:
+            T_bc = fk(q0) @ X0
+            # where the optical axis meets the table plane z = 0 (or 0.5 m ahead)
+            z = T_bc[:3, 2]
+            t = -T_bc[2, 3] / z[2] if z[2] < -1e-3 else 0.5
+            target = T_bc[:3, 3] + t * z
+        else:
+            target = np.array(args.target)
+        T_target = np.eye(4)
+        T_target[:3, 3] = target
+        joints = observation_poses(T_target, args.poses, X0, q0, args.distance, seed=args.seed)
+        res = calibrate(move_to, grab, joints, board, args.method)
+        move_to(q0)
+        source.close()
+    except (EyegraspError, ValueError) as e:
+        print(f"eyegrasp calibrate: {e}", file=sys.stderr)
+        return 2
+    np.set_printoptions(precision=6, suppress=True)
+    print(f"method {res.method}: {res.used} views used, {res.skipped} without the board")
+    print(f"board pose spread over views: {res.spread_m * 1e3:.3f} mm, "
+          f"{np.rad2deg(res.spread_rad):.4f} deg (RMS)")
+    print("T_flange_camera =\n" + str(res.T_flange_camera))
+    if args.write:
+        write_flange_camera(cell.path, res.T_flange_camera)
+        print(f"wrote T_flange_camera into {cell.path} [services.perception.options]")
+    return 0
