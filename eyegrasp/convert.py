@@ -96,7 +96,7 @@ def pose_from_proto(msg: common_pb2.Pose) -> NDArray[np.float64]:
     vals = [p.x, p.y, p.z, o.w, o.x, o.y, o.z]
     if not all(math.isfinite(v) for v in vals):
         raise InvalidArgument("pose contains NaN or infinite values")
-    norm = math.sqrt(o.w**2 + o.x**2 + o.y**2 + o.z**2)
+    norm = math.hypot(o.w, o.x, o.y, o.z)
     if abs(norm - 1.0) > 1e-3:
         raise InvalidArgument(f"pose orientation must be a unit quaternion, norm is {norm:.6g}")
     return tf.make_T(tf.quat_to_R([o.w, o.x, o.y, o.z]), [p.x, p.y, p.z])

@@ -98,3 +98,9 @@ def test_images_round_trip_and_reject_bad_sizes() -> None:
         image_from_proto(msg)
     with pytest.raises(InvalidArgument, match="unknown image encoding"):
         image_to_proto(depth, "bgr16")
+
+
+def test_pose_with_huge_quaternion_is_rejected_not_crashing() -> None:
+    msg = common_pb2.Pose(orientation=common_pb2.Quaternion(w=1e308))
+    with pytest.raises(InvalidArgument, match="unit quaternion"):
+        pose_from_proto(msg)
