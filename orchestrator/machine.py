@@ -382,12 +382,22 @@ class Machine:
 
     def _approach(self) -> Generator[Call[Any], Any, None]:
         assert self.targets is not None
-        m: Motion = yield self.cell.move_j(self.targets.pregrasp, timeout=self.remaining())
+        try:
+            m: Motion = yield self.cell.move_j(self.targets.pregrasp, timeout=self.remaining())
+        except CallError as err:
+            if err.code == "INVALID_ARGUMENT":  # the arm's safety gate refused it: bad grasp
+                raise Fail(f"arm refused the pre-grasp: {err.message}") from err
+            raise
         self._motion(m, "pre-grasp")
 
     def _grasp(self) -> Generator[Call[Any], Any, None]:
         assert self.targets is not None
-        m: Motion = yield self.cell.move_j(self.targets.grasp, timeout=self.remaining())
+        try:
+            m: Motion = yield self.cell.move_j(self.targets.grasp, timeout=self.remaining())
+        except CallError as err:
+            if err.code == "INVALID_ARGUMENT":
+                raise Fail(f"arm refused the grasp pose: {err.message}") from err
+            raise
         self._motion(m, "grasp pose", task=True)
 
     def _close(self) -> Generator[Call[Any], Any, None]:

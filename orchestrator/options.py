@@ -17,10 +17,23 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
+from eyegrasp import hands as eyehands
 from eyegrasp.config import CellConfig, parse_options
-from orchestrator.cell import CATALOGUE_CLASS, HANDS, MODEL_KINDS
+from orchestrator.cell import CATALOGUE_CLASS, HANDS, MODEL_KINDS, CellPoses, check_joints
 from orchestrator.machine import DEFAULT_TIMEOUTS, MachineOptions, State
 from orchestrator.supervisor import SupervisorOptions
+
+
+# Poses of a cell without a simulator, base (DH) frame, working side +x. HOME: TCP
+# 0.49 m in front of the base, 0.30 m up. OBSERVE: the wrist camera (eyegrasp.hands
+# T_FLANGE_CAMERA_DEFAULT) at (0.15, 0, 0.50) m with its optical axis 45 deg down
+# towards +x (paper, Figure 24). PLACE: two-finger TCP pointing down at (0.30, -0.45,
+# 0.25) m. All three are eyegrasp.kinematics.ik_closest solutions near HOME.
+HOME_Q = (np.pi, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0)
+OBSERVE_Q = (1.6645, -2.5253, 1.6903, -0.8686, -0.6171, -2.9792)
+PLACE_Q = (1.9556, -1.4639, 1.5775, -1.6843, -1.5708, -2.7568)
 
 
 @dataclass(frozen=True)
@@ -43,6 +56,11 @@ class OrchestratorOptions:
     judge_timeout: float = 10.0
     # after a fault: how long to wait for the services to be SERVING again, s
     recover_timeout: float = 120.0
+    # cell poses of cells without a simulator (the sim's SceneInfo gives its own), rad
+    home_q: list[float] = field(default_factory=lambda: list(HOME_Q))
+    observe_q: list[float] = field(default_factory=lambda: list(OBSERVE_Q))
+    place_q: list[float] = field(default_factory=lambda: list(PLACE_Q))
+    table_height: float = 0.0
     # supervisor
     ready_timeout: float = 90.0
     grace: float = 8.0
@@ -70,6 +88,8 @@ class OrchestratorOptions:
             raise ValueError(f"timeouts: unknown state(s) {unknown}; known: {sorted(states)}")
         if self.seed < 0:
             raise ValueError(f"seed must be >= 0, got {self.seed}")
+        for name in ("home_q", "observe_q", "place_q"):
+            check_joints(getattr(self, name), name)
         self.machine()  # validates the rest
         self.supervisor()
 
@@ -77,6 +97,13 @@ class OrchestratorOptions:
         timeouts = {**DEFAULT_TIMEOUTS, **{State(k): float(v) for k, v in self.timeouts.items()}}
         return MachineOptions(timeouts=timeouts, backoff=self.backoff, lift=self.lift,
                               retreat=self.retreat, close_force=self.close_force)
+
+    def cell_poses(self, hand: str) -> CellPoses:
+        """Poses of a cell without a simulator (fake or hardware)."""
+        return CellPoses(home=np.array(self.home_q), observe=np.array(self.observe_q),
+                         place=np.array(self.place_q),
+                         T_flange_tcp=np.array(eyehands.T_FLANGE_TCP[hand]),
+                         table_height=self.table_height, hand=hand)
 
     def supervisor(self, echo: bool = True) -> SupervisorOptions:
         return SupervisorOptions(ready_timeout=self.ready_timeout, grace=self.grace,

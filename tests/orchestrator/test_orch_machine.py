@@ -305,6 +305,15 @@ def test_grasp_pose_not_reached_is_a_task_failure() -> None:
     assert out.final is State.FAILED and out.failed_state is State.GRASP
 
 
+@pytest.mark.parametrize("state", [State.APPROACH, State.GRASP])
+def test_arm_refusing_the_grasp_is_a_task_failure(state: State) -> None:
+    cell, m = make()
+    cell.on(state, "move_j", error=CallError("arm.MoveJ", "INVALID_ARGUMENT", "collision"))
+    out = m.run()
+    assert out.final is State.FAILED and out.failed_state is state
+    assert "refused" in out.reason and "collision" in out.reason
+
+
 def test_object_not_held_fails_in_verify_hold() -> None:
     cell, m = make()
     cell.on(State.VERIFY_HOLD, "gripper_state", value=GripperReading(False, 1.0))

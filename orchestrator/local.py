@@ -1,0 +1,95 @@
+"""An in-process cell: the services' own ``build`` functions served on loopback port 0
+inside this process, in the supervisor's start order.
+
+The state machine talks to it through ``GrpcCell`` exactly as to the cell of separate
+processes (same servicers, same contracts, ~0.5 ms per loopback call), which makes it
+the integration test of the design card ("in-process fake arm") and a self-contained
+worker cell for data collection (one per worker process).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import logging
+from typing import Any
+
+import grpc
+
+from eyegrasp.config import CellConfig, with_service
+from eyegrasp.service import make_context, serve, wait_for_serving
+from orchestrator.grpc_cell import GrpcCell
+from orchestrator.supervisor import START_ORDER
+
+log = logging.getLogger("orchestrator.local")
+
+
+class LocalCell:
+    """Starts ``names`` of ``cell`` in this process. ``options`` overrides services'
+    option tables, e.g. ``{"arm": {"time_scale": 50.0}}``; ``builds`` overrides the
+    build function of a service (e.g. a scripted stand-in for one not written yet)."""
+
+    def __init__(self, cell: CellConfig, names: list[str], *,
+                 options: dict[str, dict[str, Any]] | None = None,
+                 builds: dict[str, Any] | None = None, ready_timeout: float = 60.0) -> None:
+        order = [n for stage in START_ORDER for n in stage]
+        unknown = [n for n in names if n not in order]
+        if unknown:
+            raise ValueError(f"unknown services {unknown}")
+        self.names = sorted(names, key=order.index)
+        self.cell = cell
+        self.options = options or {}
+        self.builds = builds or {}
+        self.ready_timeout = ready_timeout
+        self.servers: dict[str, grpc.Server] = {}
+        self.contexts: dict[str, Any] = {}
+        self.addresses: dict[str, str] = {}
+        self.grpc_cell: GrpcCell | None = None
+
+    def start(self) -> LocalCell:
+        try:
+            for name in self.names:
+                svc = self.cell.service(name)
+                opts = {**svc.options, **self.options.get(name, {})}
+                # later services find the earlier ones on their real ports
+                self.cell = with_service(self.cell, name, address="127.0.0.1:0", options=opts)
+                ctx = make_context(name, self.cell)
+                build = self.builds.get(name) or importlib.import_module(
+                    f"services.{name}.server").build
+                server, port, _ = serve(ctx, build)
+                self.servers[name], self.contexts[name] = server, ctx
+                self.addresses[name] = f"127.0.0.1:{port}"
+                self.cell = with_service(self.cell, name, address=self.addresses[name])
+                if not wait_for_serving(self.addresses[name], timeout=self.ready_timeout):
+                    raise RuntimeError(f"in-process {name} did not become SERVING within "
+                                       f"{self.ready_timeout:g} s")
+            chans = {n: grpc.insecure_channel(a) for n, a in self.addresses.items()}
+            self.grpc_cell = GrpcCell(chans)
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def stop(self) -> None:
+        if self.grpc_cell is not None:
+            self.grpc_cell.close()
+            self.grpc_cell = None
+        for name in reversed(list(self.servers)):
+            ctx = self.contexts[name]
+            ctx.health.shutdown()
+            self.servers[name].stop(0.5).wait()
+            ctx.close()
+        self.servers.clear()
+
+    def __enter__(self) -> GrpcCell:
+        self.start()
+        assert self.grpc_cell is not None
+        return self.grpc_cell
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def replace_address(cell: CellConfig, name: str, address: str) -> CellConfig:
+    return dataclasses.replace(cell, services={
+        **cell.services, name: dataclasses.replace(cell.service(name), address=address)})
