@@ -20,6 +20,9 @@ from services.gripper.backends import make_backend
 from services.gripper.backends.qbsofthand import QbSoftHandBackend
 from services.gripper.core import GripperBackend, HandSpec, hand_spec
 from services.gripper.fakes.qbsofthand_device import FakeQbSoftHand
+from services.gripper.fakes.robotiq_device import FakeRobotiq2F85
+from services.gripper.fakes.urcap_device import FakeUrcap
+from services.gripper.fakes.xeg32_device import FakeXeg32
 from services.gripper.options import GripperOptions
 from services.gripper.server import make_bundle
 
@@ -102,8 +105,69 @@ def _qb_rig(**device_kw) -> Rig:
     )
 
 
+def _closure_rig_object(b: GripperBackend, w: float, scale: int,
+                        setter: Callable[[int | None], None]) -> None:
+    c = b.spec.closure_at_width(w)
+    setter(None if c is None else round(c * scale))
+
+
+def _robotiq_rig() -> Rig:
+    dev = FakeRobotiq2F85(full_stroke_s=0.1, activation_s=0.02)
+    opts = GripperOptions(hand="two_finger", device=dev.path, **{**TEST_OPTIONS,
+                          "io_timeout_s": 0.1})
+    b = make_backend("robotiq2f85", opts)
+    return Rig(
+        name="robotiq2f85", backend=b,
+        set_object=lambda w: _closure_rig_object(b, w, 255, dev.set_object_count),
+        inject_fault=lambda: dev.inject_fault(0x0E), clear_fault=dev.clear_fault,
+        unplug=dev.cut, plug=dev.mend, device_commands=lambda: dev.m.go_commands,
+        teardown=dev.close, object_width=0.06, fault_text="overcurrent",
+    )
+
+
+def _urcap_rig() -> Rig:
+    dev = FakeUrcap(full_stroke_s=0.1, activation_s=0.02)
+    opts = GripperOptions(hand="two_finger", device=dev.address, **TEST_OPTIONS)
+    b = make_backend("robotiq_urcap", opts)
+
+    def set_count(c: int | None) -> None:
+        with dev.model.lock:
+            dev.model.contact_count = c
+
+    def fault(code: int) -> None:
+        with dev.model.lock:
+            dev.model.flt = code
+            if code == 0:
+                dev.model.act = dev.model.gto = dev.model.sta = 0
+
+    return Rig(
+        name="robotiq_urcap", backend=b,
+        set_object=lambda w: _closure_rig_object(b, w, 255, set_count),
+        inject_fault=lambda: fault(0x0E), clear_fault=lambda: fault(0),
+        unplug=dev.stop, plug=dev.start, device_commands=lambda: dev.model.go_commands,
+        teardown=dev.stop, object_width=0.06, fault_text="overcurrent",
+    )
+
+
+def _xeg_rig() -> Rig:
+    dev = FakeXeg32(speed_scale=4.0, home_s=0.02)
+    opts = GripperOptions(hand="two_finger", device=dev.path, **{**TEST_OPTIONS,
+                          "io_timeout_s": 0.1})
+    b = make_backend("xeg32", opts)
+    return Rig(
+        name="xeg32", backend=b,
+        set_object=lambda w: _closure_rig_object(b, w, 3200, dev.set_object_travel),
+        inject_fault=lambda: dev.inject_alarm(3), clear_fault=dev.clear_alarm,
+        unplug=dev.cut, plug=dev.mend, device_commands=lambda: dev.m.move_commands,
+        teardown=dev.close, object_width=0.06, fault_text="alarm",
+    )
+
+
 RIG_FACTORIES: dict[str, Callable[[], Rig]] = {
     "qbsofthand": _qb_rig,
+    "robotiq2f85": _robotiq_rig,
+    "robotiq_urcap": _urcap_rig,
+    "xeg32": _xeg_rig,
     "fake-five": lambda: _fake_rig("five_finger"),
     "fake-two": lambda: _fake_rig("two_finger"),
     "sim-five": lambda: _sim_rig("five_finger"),

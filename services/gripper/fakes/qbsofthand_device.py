@@ -168,7 +168,7 @@ class FakeQbSoftHand:
             if c == qb.CMD_GET_INPUTS:
                 return self._reply(c, qb.pack_int16s([int(self._ref), 0]))
             if c == qb.CMD_GET_MEASUREMENTS:
-                p = int(round(self._pos))
+                p = round(self._pos)
                 return self._reply(c, qb.pack_int16s([p, p, p]))
             if c == qb.CMD_GET_CURRENTS:
                 return self._reply(c, qb.pack_int16s([self._current_ma(), 0]))
