@@ -98,7 +98,7 @@ class ArmStatus:
 
     @property
     def moving(self) -> bool:
-        return bool(np.abs(self.qd).max() > 1e-9) or self.program_running
+        return bool(np.abs(self.qd).max() > 1e-3) or self.program_running
 
 
 @dataclass(frozen=True)
@@ -149,6 +149,11 @@ class ArmBackend(ABC):
 
     def connect(self) -> None:  # noqa: B027 - optional hook
         """(Re)connect to the controller; raises Unavailable when it cannot."""
+
+    def tool(self) -> tuple[str | None, np.ndarray] | None:
+        """(hand name, T_flange_tcp) when the controller knows its tool (the sim
+        scene does); None: use the configured tool."""
+        return None
 
     @abstractmethod
     def state(self) -> ArmStatus: ...
@@ -216,12 +221,21 @@ class Arm:
             )
         if st.safety_mode not in (SafetyMode.NORMAL, SafetyMode.REDUCED):
             raise FailedPrecondition(f"{what} refused: safety mode {st.safety_mode} is not normal")
+        if st.moving:
+            raise FailedPrecondition(f"{what} refused: the arm is still moving; wait or Stop")
         if st.robot_mode != RobotMode.RUNNING:
             raise FailedPrecondition(
                 f"{what} refused: robot mode {st.robot_mode} is not RUNNING (7); power on and "
                 "release the brakes"
             )
         return st
+
+    def _tool(self) -> tuple[str | None, np.ndarray]:
+        try:
+            t = self.backend.tool()
+        except FailedPrecondition:
+            t = None
+        return (self.options.hand, self.T_flange_tcp) if t is None else t
 
     def _reject(self, what: str, reasons: list[str]) -> None:
         if reasons:
@@ -247,15 +261,14 @@ class Arm:
         acceleration = _finite(acceleration, "acceleration") or DEFAULT_JOINT_ACCELERATION
         duration = _finite(duration, "time")
         st = self._ready_state("MoveJ")
+        hand, T_ft = self._tool()
         distance = float(np.abs(target - st.q).max())
         reasons = safety.check_motion(
             speed, acceleration, 0.0 if duration == 0 else duration, distance=distance, limits=lim
         )
         if duration > 0:  # speed/acceleration are overridden: only the implied ones count
             reasons = [r for r in reasons if r.startswith("time")]
-        reasons += safety.check_joint_path(
-            st.q, target, T_flange_tool=self.T_flange_tcp, limits=lim, hand=self.options.hand
-        )
+        reasons += safety.check_joint_path(st.q, target, T_flange_tool=T_ft, limits=lim, hand=hand)
         self._reject("MoveJ target", reasons)
         return MoveJCommand(target, speed, acceleration, duration, JointPath.joint_line(st.q, target))
 
@@ -278,8 +291,9 @@ class Arm:
         duration = _finite(duration, "time")
         self._reject("MoveL target", safety.check_tcp_pose(T, lim))
         st = self._ready_state("MoveL")
+        hand, T_ft = self._tool()
         try:
-            path = linear_joint_path(st.q, T, self.T_flange_tcp)
+            path = linear_joint_path(st.q, T, T_ft)
         except InvalidArgument as e:  # Unreachable is one
             raise InvalidArgument(f"MoveL target rejected, nothing moved: {e}") from e
         reasons = safety.check_motion(
@@ -295,12 +309,10 @@ class Arm:
                 f"on this line (limit {lim.max_joint_speed:.3g} rad/s): move slower"
             )
         reasons += safety.check_path(
-            path.q, path.s / max(path.length, 1e-12), T_flange_tool=self.T_flange_tcp,
-            limits=lim, hand=self.options.hand,
+            path.q, path.s / max(path.length, 1e-12), T_flange_tool=T_ft, limits=lim, hand=hand
         )
         self._reject("MoveL target", reasons)
-        return MoveLCommand(T, self.T_flange_tcp.copy(), speed, acceleration, duration, path,
-                            path.end)
+        return MoveLCommand(T, np.array(T_ft), speed, acceleration, duration, path, path.end)
 
     def move_l(
         self, T_base_tcp: object, speed: float = 0.0, acceleration: float = 0.0,

@@ -22,7 +22,7 @@ from typing import Any, TypeVar
 import grpc
 
 from eyegrasp import convert
-from eyegrasp.errors import InvalidArgument, Unavailable
+from eyegrasp.errors import FailedPrecondition, InvalidArgument, Unavailable
 from eyegrasp.service import Bundle, Health, ServiceContext, service_name
 from eyegrasp.v1 import arm_pb2, arm_pb2_grpc
 from services.arm.backends import make_backend
@@ -72,6 +72,8 @@ class HealthMonitor:
                 log.warning("arm controller lost: %s", e)
             self.health.set_serving(False)
             return False
+        except FailedPrecondition:
+            pass  # reachable, not ready to move (e.g. sim world not built): serving
         except Exception:
             log.exception("arm health probe failed")
             return self.health.serving
