@@ -21,7 +21,9 @@ splits it into two RK4 steps, so fractional input delays are exact to RK4 order.
 Delayed states x(t - tau_s) at RK stages and delayed outputs x(kT - tau_o) are cubic
 Hermite interpolants of the stored grid states and their one-sided derivatives
 (exact on the grid when the delay is a multiple of h, as tau_i = 0.5T, tau_o = 0.3T
-and tau_s = 0.1T, 0.12T, 0.13T are at h = T/100). History before t = 0 is x(0).
+and tau_s = 0.1T, 0.12T, 0.13T are at h = T/100). History before t = 0 is x(0). For
+0 < tau_s < h a delayed stage time falls inside the current step; it is extrapolated from
+the previous step's Hermite cubic (consistent, but only ~1e-5 relative at tau_s -> 0).
 The stepping runs in a small C kernel (``_plant_kernel.c``) when a C compiler is
 available, else in the pure-Python transcription below.
 """

@@ -1,0 +1,101 @@
+"""Plant (eq. 21-23) and its fine-grid integrator."""
+
+import numpy as np
+import pytest
+
+from eyegrasp.errors import InvalidArgument
+from services.controller import _kernel
+from services.controller.design import zoh_blocks
+from services.controller.plant import Delays, FineGridPlant, energy, linearize, rhs, simulate_inputs
+
+needs_c = pytest.mark.skipif(_kernel.load() is None, reason="no C compiler: only the Python integrator exists")
+
+
+@needs_c
+@pytest.mark.parametrize("delays", [Delays(), Delays(0.0053, 0.0031, 0.00127), Delays(0.005, 0.003, 0.0013),
+                                    Delays(0.0, 0.0, 0.00004)])
+def test_c_kernel_matches_python_transcription(delays):
+    rng = np.random.default_rng(3)
+    u = rng.normal(0, 0.45, (12, 2))
+    yc = simulate_inputs(u, 0.01, delays, use_c=True, substeps=20)
+    yp = simulate_inputs(u, 0.01, delays, use_c=False, substeps=20)
+    assert np.abs(yc).max() > 1e-4
+    np.testing.assert_allclose(yc, yp, rtol=0, atol=1e-14)
+
+
+def test_linearisation_matches_finite_differences_and_poles():
+    A, B, C = linearize()
+    eps = 1e-6
+    J = np.column_stack([(rhs(eps * e, np.zeros(2)) - rhs(-eps * e, np.zeros(2))) / (2 * eps) for e in np.eye(4)])
+    Jb = np.column_stack([(rhs(np.zeros(4), eps * e) - rhs(np.zeros(4), -eps * e)) / (2 * eps) for e in np.eye(2)])
+    np.testing.assert_allclose(J, A, atol=1e-7)
+    np.testing.assert_allclose(Jb, B, atol=1e-7)
+    # shared/notes/control.md: linearised poles +-6.81 and +-3.53 rad/s
+    np.testing.assert_allclose(np.sort(np.abs(np.linalg.eigvals(A))), [3.5268, 3.5268, 6.8133, 6.8133], atol=1e-4)
+
+
+def _free_run(coriolis, x0, seconds=2.0):
+    p = FineGridPlant(0.01, int(seconds / 0.01), coriolis=coriolis, x0=x0)
+    for k in range(p.K):
+        p.apply(k, np.zeros(2))
+    p.advance(p.K)
+    return p.X[:: p.M]
+
+
+def test_energy_form_conserves_energy_and_printed_form_does_not():
+    x0 = np.array([2.5, 0.0, -2.0, 0.0])
+    xe = _free_run("energy", x0)
+    xp = _free_run("paper", x0)
+    e0 = energy(x0)
+    assert np.abs(energy(xe) - e0).max() < 1e-8 * abs(e0)
+    assert np.abs(energy(xp) - e0).max() > 1e-2 * abs(e0)
+
+
+def test_fractional_input_delay_is_exact_for_linear_plant():
+    """u(0) held from tau_i = 0.37T (not a grid point at T/20): x(T) = int_{tau_i}^{T} e^{A(T-s)} B ds u."""
+    A, B, _ = linearize()
+    T, ti = 0.01, 0.0037
+    p = FineGridPlant(T, 1, Delays(ti, 0, 0), substeps=20, linear=(A, B))
+    u = np.array([3.0, -2.0])
+    p.apply(0, u)
+    p.advance(1)
+    _, (Gam,) = zoh_blocks(A, [B], T - ti)
+    np.testing.assert_allclose(p.X[-1], Gam @ u, rtol=1e-11, atol=1e-16)
+
+
+def test_output_delay_reads_the_past_state():
+    A, B, _ = linearize()
+    rng = np.random.default_rng(0)
+    u = rng.normal(0, 1, (6, 2))
+    y0 = simulate_inputs(u, 0.01, Delays(), linear=(A, B))
+    y3 = simulate_inputs(u, 0.01, Delays(0, 0.03, 0), linear=(A, B))  # 3 samples
+    np.testing.assert_allclose(y3[3:], y0[:-3], atol=1e-15)
+    assert np.all(y3[:3] == 0)
+
+
+def test_state_delay_changes_the_response_and_zero_delay_is_continuous():
+    rng = np.random.default_rng(1)
+    u = rng.normal(0, 0.45, (20, 2))
+    y0 = simulate_inputs(u, 0.01)
+    ys = simulate_inputs(u, 0.01, Delays(0, 0, 1e-9))  # tau_s << h: extrapolated stages, O(h^3) consistent
+    yb = simulate_inputs(u, 0.01, Delays(0, 0, 0.0013))
+    assert np.abs(ys - y0).max() < 1e-7 * np.abs(y0).max() * 1e3
+    assert np.abs(yb - y0).max() > 1e-6
+
+
+@pytest.mark.parametrize("bad", [dict(tau_i=-1e-3), dict(tau_o=float("nan")), dict(tau_s=float("inf"))])
+def test_bad_delays_rejected(bad):
+    with pytest.raises(InvalidArgument):
+        Delays(**bad)
+
+
+def test_bad_plant_arguments_rejected():
+    with pytest.raises(InvalidArgument, match="T must be > 0"):
+        FineGridPlant(0.0, 10)
+    with pytest.raises(InvalidArgument, match="coriolis"):
+        FineGridPlant(0.01, 10, coriolis="other")
+    with pytest.raises(InvalidArgument, match="linear plant"):
+        FineGridPlant(0.01, 10, linear=(np.eye(3), np.ones((3, 2))))
+    p = FineGridPlant(0.01, 10)
+    with pytest.raises(InvalidArgument, match="in order"):
+        p.apply(1, np.zeros(2))
