@@ -210,6 +210,9 @@ def down_main(argv: Sequence[str]) -> int:
 def status_main(argv: Sequence[str]) -> int:
     p = _parser("status", "Health of the cell's services. Exit code 0 when all are SERVING.")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--wait", type=float, default=0.0, metavar="SECONDS",
+                   help="first wait up to SECONDS for every service to be SERVING "
+                        "(health Watch streams)")
     args = p.parse_args(argv)
     try:
         cell = _load(args)
@@ -220,6 +223,15 @@ def status_main(argv: Sequence[str]) -> int:
     sup = state.get("services", {})
     rows = {}
     names = list(sup) if sup else [n for n, s in cell.services.items() if s.enabled]
+    if args.wait > 0:
+        from eyegrasp.service import wait_for_serving
+
+        deadline = time.monotonic() + args.wait
+        for name in names:
+            wait_for_serving(cell.address_of(name), cell=cell,
+                             timeout=max(0.1, deadline - time.monotonic()))
+        state = read_state(cell) or {}
+        sup = state.get("services", {})
     for name in names:
         svc = cell.service(name)
         st = sup.get(name, {})
