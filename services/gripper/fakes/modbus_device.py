@@ -19,6 +19,7 @@ import threading
 from typing import Any
 
 from pymodbus import FramerType
+from pymodbus.constants import ExcCodes
 from pymodbus.server import ModbusSerialServer
 from pymodbus.simulator import DataType, SimData, SimDevice
 
@@ -77,14 +78,20 @@ class FakeModbusDevice:
                       regs: list[int], values: list[int] | list[bool] | None) -> Any:
         with self.model.lock:
             if values is None:
-                return self.model.on_read(address, count, regs, start)
-            vals = [int(v) for v in values]
-            self.model.writes.append((address, vals))
-            return self.model.on_write(address, vals, regs, start)
+                code = self.model.on_read(address, count, regs, start)
+            else:
+                vals = [int(v) for v in values]
+                self.model.writes.append((address, vals))
+                code = self.model.on_write(address, vals, regs, start)
+            return None if code is None else ExcCodes(code)
 
     def _trace(self, sending: bool, data: bytes) -> bytes:
         if not sending:
             self.frames_in.append(bytes(data))
+            if data and data[0] != self.slave_id:
+                # Another slave's frame: on RS-485 it is simply not answered. (pymodbus'
+                # simulator would answer any id with a device failure, so drop it here.)
+                return b""
         return data
 
     def _run(self) -> None:

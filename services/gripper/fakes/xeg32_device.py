@@ -86,10 +86,6 @@ class Xeg32Model(RegisterModel):
             self.moving = abs(self.target - self.travel) > 1e-9
             self.gripping = False
             self.inpos = not self.moving
-            if self.moving and self.gripping is False and self.contact_travel is not None \
-                    and self.target > self.travel and abs(self.travel - self.contact_travel) < 1:
-                # already touching the object: squeeze again at once
-                self.moving, self.gripping, self.inpos = False, self.expert, not self.expert
             return None
         return ILLEGAL_ADDRESS
 

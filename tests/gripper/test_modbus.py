@@ -1,0 +1,167 @@
+"""Robotiq 2F-85 and XEG-32 over Modbus RTU: wire bytes, register decoding, refusals.
+
+CRCs here are computed by an independent CRC-16/MODBUS below, and the Robotiq frames
+are the examples printed in Robotiq's 2F-85 manual.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from eyegrasp.errors import FailedPrecondition, Unavailable
+from services.gripper.backends import robotiq as rq
+from services.gripper.backends import xeg32 as x
+from services.gripper.backends.modbus_link import ModbusLink
+from services.gripper.backends.robotiq_urcap import RobotiqUrcapBackend
+from services.gripper.core import hand_spec
+from services.gripper.fakes.robotiq_device import FakeRobotiq2F85
+from services.gripper.fakes.urcap_device import FakeUrcap
+from services.gripper.fakes.xeg32_device import FakeXeg32
+
+
+def crc16(data: bytes) -> bytes:
+    crc = 0xFFFF
+    for b in data:
+        crc ^= b
+        for _ in range(8):
+            crc = (crc >> 1) ^ 0xA001 if crc & 1 else crc >> 1
+    return bytes([crc & 0xFF, crc >> 8])
+
+
+def rtu(hexstr: str) -> bytes:
+    pdu = bytes.fromhex(hexstr)
+    return pdu + crc16(pdu)
+
+
+def test_crc_helper_matches_the_manual() -> None:
+    assert rtu("09 10 03 E8 00 03 06 09 00 00 FF FF FF").hex() == "091003e8000306090000ffffff4229"
+
+
+@pytest.fixture
+def robotiq():
+    dev = FakeRobotiq2F85(full_stroke_s=0.1, activation_s=0.02)
+    b = rq.Robotiq2F85Backend(hand_spec("robotiq2f85"),
+                              ModbusLink(dev.path, baud=115200, slave_id=9, timeout=0.2),
+                              poll_period_s=0.003)
+    yield dev, b
+    b.close_connection()
+    dev.close()
+
+
+def test_robotiq_activation_and_close_bytes_are_the_manuals(robotiq) -> None:
+    dev, b = robotiq
+    b.connect()
+    # read status, reset (rACT 0), activate (rACT 1): Robotiq manual, section 4.7
+    assert dev.frames_in[0] == bytes.fromhex("090307d00003040e")
+    assert dev.frames_in[1] == bytes.fromhex("091003e80003060000000000007330")
+    assert dev.frames_in[2] == bytes.fromhex("091003e800030601000000000072e1")
+    n = len(dev.frames_in)
+    st = b.close(force=1.0, speed=1.0)
+    # first request after the status check: close, full speed and force
+    assert dev.frames_in[n + 1] == bytes.fromhex("091003e8000306090000ffffff4229")
+    assert st.position == 1.0 and not st.holding
+    b.move_to(0.5, speed=0.5, force=0.25)
+    writes = [f for f in dev.frames_in if f[1] == 0x10]
+    assert writes[-1] == rtu("09 10 03 E8 00 03 06 09 00 00 80 80 40")
+
+
+def test_robotiq_status_decoding() -> None:
+    # gACT 1, gGTO 1, gSTA 3, gOBJ 2 -> 0b10111001 = 0xB9; fault 0x0E; gPR 0xFF, gPO 0x80,
+    # gCU 0x2A
+    s = rq.decode_status([0xB900, 0x0EFF, 0x802A])
+    assert s == {"gACT": 1, "gGTO": 1, "gSTA": 3, "gOBJ": 2, "gFLT": 0x0E, "kFLT": 0,
+                 "gPR": 0xFF, "gPO": 0x80, "gCU": 0x2A}
+    assert "overcurrent" in rq.fault_text(s)
+    assert rq.fault_text({**s, "gFLT": 0x07}) == ""  # minor: clears with the next action
+    with pytest.raises(ValueError):
+        rq.command_registers(True, True, 256, 0, 0)
+
+
+def test_robotiq_fault_needs_reactivation(robotiq) -> None:
+    dev, b = robotiq
+    b.connect()
+    dev.inject_fault(0x08)
+    assert "temperature" in b.state().fault
+    with pytest.raises(FailedPrecondition, match="temperature"):
+        b.close()
+    dev.clear_fault()  # the gripper now reads gSTA 0
+    assert b.close(speed=1.0).position == 1.0  # the driver re-activated it
+    assert b.state().fault == ""
+
+
+def test_wrong_slave_is_unavailable() -> None:
+    dev = FakeRobotiq2F85()
+    b = rq.Robotiq2F85Backend(hand_spec("robotiq2f85"),
+                              ModbusLink(dev.path, baud=115200, slave_id=7, timeout=0.05))
+    try:
+        with pytest.raises(Unavailable, match="slave 7"):
+            b.connect()
+    finally:
+        dev.close()
+
+
+@pytest.fixture
+def xeg():
+    dev = FakeXeg32(speed_scale=4.0, home_s=0.01)
+    b = x.Xeg32Backend(hand_spec("xeg32"), ModbusLink(dev.path, baud=115200, slave_id=1,
+                                                      timeout=0.2), poll_period_s=0.003)
+    yield dev, b
+    b.close_connection()
+    dev.close()
+
+
+def test_xeg_homes_at_connect_and_sends_the_mapped_registers(xeg) -> None:
+    dev, b = xeg
+    b.connect()
+    assert b.model_code == x.MODEL_CODE
+    assert (x.REG_RESET, [1]) in dev.m.writes  # it started un-homed
+    b.close(force=0.1, speed=0.5)  # force below the device minimum -> 40 %
+    b.open(speed=1.0)
+    writes = [f for f in dev.frames_in if f[1] == 0x10]
+    # expert move: FC16 at 0x0640, 4 registers [3200 (32.00 mm), 40 mm/s, 40 %, start]
+    assert rtu("01 10 06 40 00 04 08 0C 80 00 28 00 28 00 01") in writes
+    # plain move back open: FC16 at 0x0630, [0, 80 mm/s, start]
+    assert writes[-1] == rtu("01 10 06 30 00 03 06 00 00 00 50 00 01")
+    assert x.force_percent(0.75) == 75 and x.speed_mm_s(0.001) == 1
+
+
+def test_xeg_device_refuses_out_of_range_values(xeg) -> None:
+    dev, b = xeg
+    b.connect()
+    with pytest.raises(FailedPrecondition, match="exception code 3"):
+        b.link.write(x.REG_EXPERT, [5000, 10, 50, 1])  # travel beyond the 32 mm stroke
+    assert dev.m.move_commands == 0
+
+
+def test_xeg_alarm(xeg) -> None:
+    dev, b = xeg
+    b.connect()
+    dev.inject_alarm(7)
+    assert b.state().fault == "alarm code 7"
+    with pytest.raises(FailedPrecondition, match="alarm code 7"):
+        b.move_to(0.5)
+    dev.clear_alarm()
+    assert abs(b.move_to(0.5, speed=1.0).position - 0.5) < 0.02
+
+
+def test_urcap_lines() -> None:
+    dev = FakeUrcap(full_stroke_s=0.1, activation_s=0.02)
+    b = RobotiqUrcapBackend(hand_spec("robotiq2f85"), "127.0.0.1", dev.port, poll_period_s=0.003)
+    try:
+        b.connect()
+        assert dev.lines[:3] == ["GET STA", "SET ACT 0", "SET ACT 1"]
+        b.close(force=1.0, speed=1.0)
+        assert "SET POS 255 SPE 255 FOR 255 GTO 1" in dev.lines
+        assert dev.handle("SET POS 300") == "?" and dev.handle("GET XYZ") == "?"
+    finally:
+        b.close_connection()
+        dev.stop()
+
+
+def test_urcap_refused_connection_is_unavailable() -> None:
+    dev = FakeUrcap()
+    port = dev.port
+    dev.stop()
+    b = RobotiqUrcapBackend(hand_spec("robotiq2f85"), "127.0.0.1", port, io_timeout_s=0.1)
+    with pytest.raises(Unavailable, match="cannot connect"):
+        b.connect()
