@@ -1,0 +1,89 @@
+"""Closed loop of Figure 12, the delay-compensating variant and the tolerable delay."""
+
+import numpy as np
+import pytest
+
+from services.controller import closed_loop as cl
+from services.controller.compensation import DelayCompensatingTracker
+from services.controller.design import ContinuousModel, Weights, digital_redesign
+from services.controller.plant import Delays, FineGridPlant, linearize
+from services.controller.tolerance import linear_decay_rate, tolerable_tau_s
+
+T, TI, TO = 0.01, 0.005, 0.003
+
+
+@pytest.fixture(scope="module")
+def design():
+    A, B, C = linearize()
+    m = ContinuousModel(A, B, C)
+    return digital_redesign(m, Weights.for_model(m, 1e10, 5.5e6), T)
+
+
+def test_fine_grid_matches_exact_discrete_loop_without_delays(design):
+    A, B, _ = linearize()
+    fine = cl.simulate(cl.PaperTracker(design), Delays(), 1, 2.0, linear=(A, B))
+    exact = cl.exact_discrete_loop(cl.PaperTracker(design), 1, 2.0)
+    assert np.abs(exact.y).max() > 0.3
+    np.testing.assert_allclose(fine.y, exact.y, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(fine.u, exact.u, rtol=1e-9, atol=1e-6)  # torques are O(1e3) N m
+
+
+def test_compensating_loop_equals_delay_free_loop_shifted_by_tau_i(design):
+    A, B, _ = linearize()
+    tr = DelayCompensatingTracker(design, TI, TO, lag_compensation=False)
+    p = FineGridPlant(T, 200, Delays(TI, TO, 0), linear=(A, B))
+    tr.reset()
+    for k in range(200):
+        u = tr.step(p.output(k), cl.reference_type1((k + 1) * T + TI))
+        p.apply(k, u)
+        p.advance(k + 1)
+    ex = cl.exact_discrete_loop(cl.PaperTracker(design), lambda t: cl.reference_type1(np.asarray(t) + TI), 2.0)
+    q = p.X[50::100][:, [0, 2]]  # x(kT + tau_i), tau_i = 50 fine steps
+    assert np.abs(ex.y).max() > 0.3
+    np.testing.assert_allclose(q[:199], ex.y[:199], rtol=0, atol=1e-10)
+
+
+def test_references_are_defined_and_distinct():
+    t = np.linspace(0, 10, 1001)
+    r1, r2 = cl.reference_type1(t), cl.reference_type2(t)
+    assert r1.shape == r2.shape == (1001, 2)
+    assert np.abs(r1[0]).max() == 0 and np.abs(r1).max() <= 0.9
+    assert set(np.unique(r2[:, 0])) == {-0.3, 0.3} and set(np.unique(r2[:, 1])) == {-0.2, 0.2}
+
+
+def test_metrics_flag_divergence_and_held_time():
+    t = np.arange(11) * 0.1
+    r = np.zeros((11, 2))
+    y = np.zeros((11, 2))
+    y[7:, 0] = [2.0, 20.0, 200.0, 2000.0]
+    m = cl.metrics_from(t, y, r, 1.0, 11)
+    assert not m.bounded and m.held_time == pytest.approx(0.7) and m.max_error == 2000.0
+    m0 = cl.metrics_from(t, np.zeros((11, 2)), r, 1.0, 11)
+    assert m0.bounded and m0.held_time == pytest.approx(1.0) and m0.max_error == 0.0
+
+
+def test_state_delay_limit_of_the_paper_design_and_the_compensated_one(design):
+    """Default weights: the paper's design tolerates tau_s in [0.12T, 0.13T) (Table 1's bracket);
+    the compensated design more than twice that with no worse tracking."""
+    paper = tolerable_tau_s(lambda: cl.PaperTracker(design), TI, TO, 1, 5.0, max_tau_s=0.02,
+                            tolerance=2e-5, check_linear=True)
+    assert 0.12 * T <= paper.tolerable_tau_s < 0.13 * T
+    comp = tolerable_tau_s(lambda: DelayCompensatingTracker(design, TI, TO), TI, TO, 1, 5.0,
+                           max_tau_s=0.02, tolerance=2e-4, check_linear=True)
+    assert comp.tolerable_tau_s > 2 * paper.tolerable_tau_s
+    e_paper = cl.simulate(cl.PaperTracker(design), Delays(TI, TO, 0), 1, 5.0).metrics
+    e_comp = cl.simulate(DelayCompensatingTracker(design, TI, TO), Delays(TI, TO, 0), 1, 5.0).metrics
+    assert e_comp.max_error <= e_paper.max_error and e_comp.rms_error <= e_paper.rms_error
+
+
+def test_linear_check_separates_stable_and_unstable(design):
+    tr = cl.PaperTracker(design)
+    assert linear_decay_rate(tr, Delays(TI, TO, 0.0)) < 0.5
+    assert linear_decay_rate(tr, Delays(TI, TO, 0.2 * T)) > 1.0
+
+
+def test_saturation_limits_torque(design):
+    res = cl.simulate(cl.PaperTracker(design), Delays(TI, TO, 0), 2, 1.0, saturate=True)
+    assert np.abs(res.u).max() <= 150.0 + 1e-12
+    free = cl.simulate(cl.PaperTracker(design), Delays(TI, TO, 0), 2, 1.0)
+    assert np.abs(free.u).max() > 1000.0
