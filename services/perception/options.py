@@ -41,7 +41,11 @@ class PerceptionOptions:
     chop_max: list[float] = field(default_factory=lambda: [1.0, 1.0, 1.0])
     chop_from_scene: bool = True
     table_clearance: float = 0.005     # m above the table top
-    outlier_neighbors: int = 20        # Open3D remove_statistical_outlier nb_neighbors (0 = off)
+    # Statistical outlier filter (Figure 6): "organized" (pixel-grid neighbours, fast) or
+    # "open3d" (remove_statistical_outlier, k-NN in 3-D).
+    outlier_method: str = "organized"
+    outlier_neighbors: int = 20        # open3d nb_neighbors (0 = off)
+    outlier_radius_px: int = 1         # organized neighbourhood radius in pixels (0 = off)
     outlier_std_ratio: float = 2.0
     # T_flange_camera override (4 x 4 rows); empty = eyegrasp.hands default / sim scene.
     T_flange_camera: list[list[float]] = field(default_factory=list)
@@ -92,7 +96,9 @@ class PerceptionOptions:
             return CloudParams(
                 num_points=self.num_points, margin_px=self.margin_px, depth_min=self.depth_min,
                 depth_max=self.depth_max, chop=chop or self.chop_box(),
+                outlier_method=self.outlier_method,
                 outlier_neighbors=self.outlier_neighbors,
+                outlier_radius_px=self.outlier_radius_px,
                 outlier_std_ratio=self.outlier_std_ratio, sampler=self.sampler,
                 min_points=self.min_points, use_mask=self.use_mask)
         except ValueError as e:

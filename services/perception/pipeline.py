@@ -12,7 +12,10 @@ Each stage is a pure function on numpy arrays (inputs are never modified):
                            crop in the base frame that removes the table and walls;
 5. :func:`remove_outliers` the statistical outlier filter of Figure 6 (Open3D
                            ``remove_statistical_outlier``: a point goes when its mean
-                           distance to its k neighbours exceeds mean + std_ratio * std);
+                           distance to its k neighbours exceeds mean + std_ratio * std),
+                           or :func:`remove_outliers_organized`, the same statistic over
+                           pixel-grid neighbours (default: ~10x faster, see the module
+                           benchmark ``python -m benchmarks perception``);
 6. :func:`sample_points`   to exactly N = 3000 points (Figures 7-8), random or
                            farthest-point, with replacement only for the shortfall
                            when fewer points remain; below ``min_points`` it refuses.
@@ -30,6 +33,7 @@ from eyegrasp.errors import FailedPrecondition, InvalidArgument
 from services.perception.frame import Frame, Intrinsics, check_transform
 
 SAMPLERS = ("random", "farthest")
+OUTLIER_METHODS = ("organized", "open3d")
 
 
 @dataclass(frozen=True)
@@ -56,7 +60,9 @@ class CloudParams:
     depth_min: float = 0.05
     depth_max: float = 3.0
     chop: ChopBox | None = None
-    outlier_neighbors: int = 20
+    outlier_method: str = "organized"
+    outlier_neighbors: int = 20      # open3d: k of the k-NN (0 = filter off)
+    outlier_radius_px: int = 1       # organized: pixel neighbourhood radius (0 = filter off)
     outlier_std_ratio: float = 2.0
     sampler: str = "random"
     min_points: int = 200
@@ -76,6 +82,11 @@ class CloudParams:
                 f"{self.outlier_neighbors}, {self.outlier_std_ratio}")
         if self.sampler not in SAMPLERS:
             raise InvalidArgument(f"sampler must be one of {SAMPLERS}, got {self.sampler!r}")
+        if self.outlier_method not in OUTLIER_METHODS:
+            raise InvalidArgument(
+                f"outlier method must be one of {OUTLIER_METHODS}, got {self.outlier_method!r}")
+        if not 0 <= self.outlier_radius_px <= 5:
+            raise InvalidArgument(f"outlier_radius_px must be 0..5, got {self.outlier_radius_px}")
         if self.min_points < 1:
             raise InvalidArgument(f"min_points must be >= 1, got {self.min_points}")
 
@@ -175,13 +186,17 @@ def transform_points(points: np.ndarray, T_a_b: np.ndarray) -> np.ndarray:
 
 
 # --- stage 4 ---------------------------------------------------------------------------
+def chop_mask(points: np.ndarray, box: ChopBox | None) -> np.ndarray:
+    """Boolean mask of the points inside the closed box [lo, hi] (all when None)."""
+    if box is None:
+        return np.ones(len(points), bool)
+    lo, hi = np.asarray(box.lo), np.asarray(box.hi)
+    return np.all((points >= lo) & (points <= hi), axis=1)
+
+
 def chop_box(points: np.ndarray, box: ChopBox | None) -> np.ndarray:
     """Points inside the closed box [lo, hi] (all of them when box is None)."""
-    if box is None:
-        return np.asarray(points)
-    lo, hi = np.asarray(box.lo), np.asarray(box.hi)
-    keep = np.all((points >= lo) & (points <= hi), axis=1)
-    return points[keep]
+    return np.asarray(points)[chop_mask(points, box)]
 
 
 # --- stage 5 ---------------------------------------------------------------------------
@@ -199,6 +214,53 @@ def remove_outliers(points: np.ndarray, nb_neighbors: int = 20,
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
     _, idx = pc.remove_statistical_outlier(nb_neighbors=nb_neighbors, std_ratio=std_ratio)
     return np.asarray(points)[np.asarray(idx, dtype=np.int64)]
+
+
+def remove_outliers_organized(points: np.ndarray, u: np.ndarray, v: np.ndarray,
+                              radius: int = 1, std_ratio: float = 2.0) -> np.ndarray:
+    """Boolean keep-mask of the statistical outlier filter of Figure 6 with image-grid
+    neighbours (an organised cloud, as PCL does for depth images).
+
+    The neighbours of a point are the valid points among the (2 radius + 1)^2 - 1
+    pixels around its pixel (u, v); d_i is its mean 3-D distance to them. Points with
+    d_i > mean(d) + std_ratio * std(d), and points with no valid neighbour (isolated
+    specks), are removed. Same statistic as Open3D's filter with k-NN replaced by the
+    pixel neighbourhood: flying pixels at depth edges have far neighbours on both sides
+    and go; O(M) gathers instead of a k-d tree (about 10x faster on 5k-30k points).
+    """
+    P = np.asarray(points, dtype=np.float32)
+    M = len(P)
+    if M == 0:
+        return np.zeros(0, bool)
+    ui = np.asarray(u, np.int64)
+    vi = np.asarray(v, np.int64)
+    ui, vi = ui - ui.min(), vi - vi.min()
+    h, w = int(vi.max()) + 1, int(ui.max()) + 1
+    # dense grid of the points (NaN = no point); each undirected neighbour pair once
+    G = np.full((h, w, 3), np.nan, np.float32)
+    G[vi, ui] = P
+    acc = np.zeros((h, w), np.float32)
+    cnt = np.zeros((h, w), np.float32)
+    offsets = [(dy, dx) for dy in range(0, radius + 1) for dx in range(-radius, radius + 1)
+               if dy > 0 or dx > 0]
+    for dy, dx in offsets:
+        a = (slice(0, h - dy), slice(max(0, -dx), w - max(0, dx)))
+        b = (slice(dy, h), slice(max(0, dx), w - max(0, -dx)))
+        diff = G[a] - G[b]
+        d = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+        ok = ~np.isnan(d)
+        d = np.where(ok, d, 0.0)
+        acc[a] += d
+        acc[b] += d
+        cnt[a] += ok
+        cnt[b] += ok
+    c = cnt[vi, ui]
+    has = c > 0
+    if not has.any():
+        return has
+    md = np.where(has, acc[vi, ui] / np.maximum(c, 1), np.inf)
+    thr = md[has].mean(dtype=np.float64) + std_ratio * md[has].std(dtype=np.float64)
+    return md <= thr
 
 
 # --- stage 6 ---------------------------------------------------------------------------
@@ -255,7 +317,8 @@ def object_cloud(frame: Frame, box: tuple[float, float, float, float], params: C
         raise FailedPrecondition(f"no valid depth inside box {tuple(round(b, 1) for b in box)}")
     p_cam = back_project(u, v, z, frame.intrinsics)
     p_base = transform_points(p_cam, frame.T_base_camera)
-    chopped = chop_box(p_base, params.chop)
+    inside = chop_mask(p_base, params.chop)
+    chopped = p_base[inside]
     counts["chop"] = len(chopped)
     if len(chopped) == 0:
         c = p_base.mean(axis=0)
@@ -263,7 +326,15 @@ def object_cloud(frame: Frame, box: tuple[float, float, float, float], params: C
             f"object outside the chop box: all {len(p_base)} points (centre "
             f"{np.round(c, 3).tolist()} m) are outside {params.chop.lo}..{params.chop.hi}"
             if params.chop else "no points")
-    clean = remove_outliers(chopped, params.outlier_neighbors, params.outlier_std_ratio)
+    if params.outlier_method == "organized":
+        if params.outlier_radius_px > 0:
+            clean = chopped[remove_outliers_organized(chopped, u[inside], v[inside],
+                                                      params.outlier_radius_px,
+                                                      params.outlier_std_ratio)]
+        else:
+            clean = chopped
+    else:
+        clean = remove_outliers(chopped, params.outlier_neighbors, params.outlier_std_ratio)
     counts["outliers"] = len(clean)
     xyz = sample_points(clean, params.num_points, params.sampler, rng, params.min_points)
     return CloudResult(xyz=xyz, raw_points=len(clean), centroid=xyz.mean(axis=0, dtype=np.float64),

@@ -221,3 +221,43 @@ def test_gaussian_noise_statistics_and_seed() -> None:
         gaussian_noise(P, -1.0)
     with pytest.raises(InvalidArgument):
         gaussian_noise(np.full((3, 3), np.nan))
+
+
+def test_organized_outlier_filter_removes_flying_pixels_and_specks() -> None:
+    """Flying pixels (depth halfway between an edge's two sides) and an isolated
+    speck go; the surface stays. Checked against the known corrupted pixels."""
+    frame, ball = _ball_frame()
+    rng = np.random.default_rng(0)
+    seg = frame.segmentation
+    edge = (seg == 1) & ~np.roll(seg == 1, 2, axis=1)       # right-hand silhouette pixels
+    vv, uu = np.nonzero(edge)
+    pick = rng.choice(len(vv), 25, replace=False)
+    fly = (vv[pick], uu[pick])
+    frame.depth[fly] *= 1.15                                 # pushed 15 % back: mid-air
+    speck = (int(vv.mean()) - 60, int(uu.mean()))
+    frame.depth[speck] = 0.25                                # alone, in front of the table
+    box = _box_of(frame)
+    u, v, z = pl.box_pixels(frame.depth, (box[0], box[1] - 70, box[2], box[3]), 10, 0.05, 2.0)
+    P = pl.transform_points(pl.back_project(u, v, z, frame.intrinsics), frame.T_base_camera)
+    inside = pl.chop_mask(P, pl.ChopBox((0.0, -0.5, 0.003), (1.0, 0.5, 0.5)))
+    keep = pl.remove_outliers_organized(P[inside], u[inside], v[inside], 1, 2.0)
+    kept_px = set(zip(v[inside][keep].astype(int), u[inside][keep].astype(int), strict=True))
+    assert speck not in kept_px
+    removed_fly = sum((a, b) not in kept_px for a, b in zip(*fly, strict=True))
+    assert removed_fly >= 20                                 # most flying pixels removed
+    kept = P[inside][keep]
+    dist = np.abs(np.linalg.norm(kept - np.array(ball.centre), axis=1) - ball.radius)
+    assert np.mean(dist < 1e-4) > 0.99 and keep.mean() > 0.9  # surface kept
+    with pytest.raises(InvalidArgument):
+        pl.CloudParams(outlier_method="median")
+
+
+@pytest.mark.parametrize("method", ["organized", "open3d"])
+def test_object_cloud_both_outlier_methods(method: str) -> None:
+    frame, ball = _ball_frame()
+    params = pl.CloudParams(outlier_method=method,
+                            chop=pl.ChopBox((0.0, -0.5, 0.003), (1.0, 0.5, 0.5)))
+    res = pl.object_cloud(frame, _box_of(frame), params, 0)
+    dist = np.linalg.norm(res.xyz - np.array(ball.centre), axis=1)
+    assert np.abs(dist - ball.radius).max() < 2e-6
+    assert res.stage_counts["outliers"] > 0.85 * res.stage_counts["chop"]
