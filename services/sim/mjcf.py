@@ -368,12 +368,21 @@ def scene_xml(hand: str, objects: Sequence[SceneObjectSpec], *,
         key_qpos += list(o.T_base_object[:3, 3]) + list(_quat_from_R(o.T_base_object[:3, :3]))
     key_ctrl = [*home_q, 0.0]
     pc, ph = PLACE_CENTRE, PLACE_HALF_EXTENTS
+    # the place area is a shallow tray: a 15 mm lip stops a released ball rolling away
+    lip_h, lip_t = 0.0075, 0.004
+    tray = ""
+    for k, (dx, dy, sx, sy) in enumerate((
+            (ph[0] + lip_t, 0.0, lip_t, ph[1] + 2 * lip_t), (-ph[0] - lip_t, 0.0, lip_t, ph[1] + 2 * lip_t),
+            (0.0, ph[1] + lip_t, ph[0], lip_t), (0.0, -ph[1] - lip_t, ph[0], lip_t))):
+        tray += (f'\n    <geom name="tray_{k}" type="box" size="{sx:.4f} {sy:.4f} {lip_h:.4f}" '
+                 f'pos="{pc[0] + dx:.4f} {pc[1] + dy:.4f} {TABLE_HEIGHT + lip_h:.4f}" class="static" '
+                 f'rgba="0.15 0.45 0.22 1"/>')
     return f"""<mujoco model="eyegrasp_cell">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10"/>
   <visual>
     <global offwidth="1280" offheight="960"/>
-    <quality shadowsize="0"/>
+    <quality shadowsize="0" offsamples="0"/>
     <map znear="0.01" zfar="20"/>
   </visual>
   <statistic extent="2" center="-0.3 0 0.3"/>
@@ -401,7 +410,7 @@ def scene_xml(hand: str, objects: Sequence[SceneObjectSpec], *,
     <light name="fill" pos="1.5 -1 1.5" dir="-1 0.6 -1" diffuse="0.3 0.3 0.3" castshadow="false"/>
     <geom name="floor" type="plane" size="3 3 0.1" pos="0 0 -0.75" class="static" rgba="0.3 0.3 0.32 1"/>
     <geom name="table" type="box" size="0.65 0.85 0.02" pos="-0.30 0 {TABLE_HEIGHT - 0.02}" class="static" material="table"/>
-    <geom name="place_area" type="box" size="{ph[0]:.4f} {ph[1]:.4f} 0.0005" pos="{pc[0]:.4f} {pc[1]:.4f} {TABLE_HEIGHT + 0.0005:.4f}" class="visual" rgba="0.2 0.6 0.3 1"/>
+    <geom name="place_area" type="box" size="{ph[0]:.4f} {ph[1]:.4f} 0.0005" pos="{pc[0]:.4f} {pc[1]:.4f} {TABLE_HEIGHT + 0.0005:.4f}" class="visual" rgba="0.2 0.6 0.3 1"/>{tray}
     <camera name="overview" pos="-1.45 -0.95 0.95" xyaxes="0.55 -0.835 0 0.38 0.25 0.89" fovy="50"/>{r['body']}{obj_bodies}
   </worldbody>
   <tendon>{r['tendon']}

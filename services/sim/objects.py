@@ -84,9 +84,9 @@ def _bottle() -> ObjectModel:
 
 def _bowl() -> ObjectModel:
     """A 140 mm bowl, 60 mm high, 5 mm wall, from convex pieces: a foot ring disc, a
-    floor disc and 24 wall slabs on a cone (the wall flares out 35 deg from vertical)."""
+    floor disc and 32 wall slabs on a cone (the wall flares out 35 deg from vertical)."""
     r_top, r_bottom, height, wall = 0.070, 0.042, 0.060, 0.005
-    n = 24
+    n = 32
     white = (0.95, 0.93, 0.88, 1.0)
     geoms: list[Geom] = [
         Geom("cylinder", (0.032, 0.004), (0.0, 0.0, 0.004), rgba=white),  # foot ring
@@ -95,7 +95,7 @@ def _bowl() -> ObjectModel:
     z0, z1 = 0.008, height
     slant = math.hypot(r_top - r_bottom, z1 - z0)
     tilt = math.atan2(r_top - r_bottom, z1 - z0)  # from vertical
-    half_w = math.pi * (r_top + r_bottom) / n * 0.5 * 1.04  # slight overlap
+    half_w = math.pi * r_top / n * 1.05  # wide enough to close the gaps at the rim
     for i in range(n):
         phi = 2 * math.pi * i / n
         rc = 0.5 * (r_top + r_bottom)

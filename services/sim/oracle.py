@@ -14,8 +14,8 @@ two-finger (XEG-32, jaws close along TCP y, approach along TCP z)
 five-finger (qbSoftHand-like, palm normal = TCP z, fingers along TCP x)
   ball/sock/doll  palm down over the object, fingers pointing away from the robot
   bottle          side power grasp at mid-body, fingers wrapping horizontally
-  bowl            rim grasp: palm down over the rim nearest the robot, fingers pointing
-                  into the bowl, thumb outside, wall pinched between them
+  bowl            rim grasp: palm down across the far rim, fingers curled round the
+                  outer wall, thumb inside the bowl
 
 Joint angles are by closed-form IK (:func:`eyegrasp.kinematics.ik_closest`), each
 pose closest to the previous one, starting from the arm's current configuration.
@@ -104,10 +104,11 @@ def _candidates(world, name: str, hand: str) -> tuple[str, list[tuple[np.ndarray
         if cls == common_pb2.OBJECT_CLASS_BOTTLE:
             z = 0.45 * min(m.height, 0.17)
             p = np.array([T_obj[0, 3], T_obj[1, 3], table + z])
-            for tilt in (0.0,):
-                approach = radial.copy()
+            # approach radially from the base, else turned up to +-60 deg about the
+            # bottle axis (the first reachable, collision-free one wins on joint travel)
+            for turn in (0.0, 0.35, -0.35, 0.7, -0.7, 1.05, -1.05):
+                approach = _rz(turn) @ radial
                 R = _frame(approach, np.array([0.0, 0.0, -1.0]))
-                del tilt
                 cands.append((_T(R, p), approach))
             return "side", cands, 0.9, False
         if cls == common_pb2.OBJECT_CLASS_BOWL:
@@ -144,14 +145,22 @@ def _candidates(world, name: str, hand: str) -> tuple[str, list[tuple[np.ndarray
             cands_out.append((_T(R, p), approach))
         return "side-wrap", cands_out, 0.9, False
     if cls == common_pb2.OBJECT_CLASS_BOWL:
-        rim_r = m.radius - 0.0025
         rim_z = table + m.height
-        rim = np.array([T_obj[0, 3], T_obj[1, 3], 0.0]) - radial * rim_r
-        # palm face 6 mm above the rim; fingers point into the bowl (radially outward
-        # from the robot), thumb base outside the rim
-        p = np.array([rim[0], rim[1], rim_z + 0.006 + palm_to_tcp]) + radial * 0.010
-        R = _frame(down, radial)
-        return "rim", [(_T(R, p), down)], 1.0, False
+        centre_xy = np.array([T_obj[0, 3], T_obj[1, 3], 0.0])
+        # palm down across the rim, fingers pointing away from the bowl (and the robot):
+        # the knuckles sit just outside the rim so the fingers curl down around the
+        # outer wall (which narrows towards the foot, so the grip cups it from below),
+        # and the thumb (behind the TCP) sweeps down inside the bowl.
+        knuckle = f.wrist_length + f.palm_length - hands.T_FLANGE_TCP["five_finger"][2, 3]
+        cands_out = []
+        # far rim first, then rims turned towards the robot until one is reachable
+        for turn in (0.0, 0.5, -0.5, 1.0, -1.0, 1.57, -1.57):
+            d = _rz(turn) @ radial
+            outer = centre_xy + d * m.radius
+            p = outer + d * (0.014 - knuckle)
+            p[2] = rim_z + 0.004 - palm_to_tcp  # palm face 4 mm above the rim
+            cands_out.append((_T(_frame(down, d), p), down))
+        return "rim", cands_out, 1.0, False
     # ball-like: palm down, palm face 2 mm above the top of the object
     top = table + o.size[2]
     # TCP = palm face + palm_to_tcp along the approach (down)
@@ -173,6 +182,15 @@ def _ik_chain(Ts: list[np.ndarray], q_ref: np.ndarray, T_ft: np.ndarray) -> list
             return None
         out.append(q)
     return out
+
+
+def _free(world, q: np.ndarray) -> bool:
+    """The configuration is inside the cell bounds and does not touch the table."""
+    try:
+        world._check_target(q)
+    except InvalidArgument:
+        return False
+    return True
 
 
 def plan_grasp(world, name: str = "target", hand: str | None = None) -> GraspPlanResult:
@@ -210,6 +228,8 @@ def plan_grasp(world, name: str = "target", hand: str | None = None) -> GraspPla
         if qp is None:
             continue
         if not all(np.all(kin.in_limits(q)) for q in qs + qp):
+            continue
+        if not all(_free(world, q) for q in qs + qp):
             continue
         # cost: joint travel, penalising large wrist-3 turns
         cost = float(np.linalg.norm(qs[0] - q0) + np.linalg.norm(qp[0] - qs[2]))

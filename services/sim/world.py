@@ -502,6 +502,8 @@ class World:
         kp = m.actuator_gainprm[:6, 0]
         kv = -m.actuator_biasprm[:6, 2]
         self._ff = kv / kp
+        self._warning_ids = list(range(len(self.data.warning)))
+        self._scratch = mujoco.MjData(m)
         self._obj_body: dict[str, int] = {}
         self._obj_qadr: dict[str, int] = {}
         self._seg_of_geom = np.zeros(m.ngeom + 1, dtype=np.int32)
@@ -543,7 +545,7 @@ class World:
     # .............................................................. stepping
     def _check(self) -> None:
         d = self.data
-        for i in range(len(d.warning)):
+        for i in self._warning_ids:
             if d.warning[i].number > 0:
                 name = mujoco.mjtWarning(i).name
                 self.broken = f"MuJoCo warning {name} at t = {d.time:.3f} s"
@@ -616,9 +618,8 @@ class World:
         s1, s2 = self._static_geom[g1], self._static_geom[g2]
         for oa, other_h, other_s in ((o1, h2, s2), (o2, h1, s1)):
             sel = (oa >= 0) & close
-            if sel.any():
-                np.logical_or.at(in_hand, oa[sel & other_h], True)
-                np.logical_or.at(on_table, oa[sel & other_s], True)
+            in_hand[oa[sel & other_h]] = True
+            on_table[oa[sel & other_s]] = True
         return in_hand, on_table
 
     def _in_place_xy(self, p: np.ndarray) -> bool:
@@ -677,7 +678,7 @@ class World:
                 f"{mjcf.TCP_BOUNDS_MIN.tolist()} .. {mjcf.TCP_BOUNDS_MAX.tolist()}")
         # collision check on a scratch copy: robot geoms against the table/floor
         m = self.model
-        scratch = mujoco.MjData(m)
+        scratch = self._scratch
         scratch.qpos[:] = self.data.qpos
         scratch.qpos[self._arm_qadr] = q
         mujoco.mj_kinematics(m, scratch)
@@ -967,20 +968,10 @@ class World:
         fovy = float(self.model.cam_fovy[cid])
         K = hands.camera_intrinsics(width, height, fovy)
         r.update_scene(self.data, camera=camera)
-        rgb = None
-        if not depth_only:
-            rgb = r.render().copy()
-        r.enable_depth_rendering()
-        depth = r.render().astype(np.float32, copy=True)
-        r.disable_depth_rendering()
+        rgb, depth = self._render_pass(r, segment=False, want_rgb=not depth_only)
         seg = None
         if segmentation:
-            r.enable_segmentation_rendering()
-            raw = r.render()
-            r.disable_segmentation_rendering()
-            ids, types = raw[..., 0], raw[..., 1]
-            geom = (types == int(mujoco.mjtObj.mjOBJ_GEOM)) & (ids >= 0)
-            seg = np.where(geom, self._seg_of_geom[np.clip(ids, 0, self.model.ngeom)], 0).astype(np.int32)
+            seg = self._render_segmentation(r)
         lo, hi = hands.CAMERA_DEPTH_RANGE
         if camera == "wrist":
             depth[(depth < lo) | (depth > hi)] = 0.0
@@ -994,6 +985,50 @@ class World:
             T_bc[:3, :3] = self.data.cam_xmat[cid].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])
             T_bc[:3, 3] = self.data.cam_xpos[cid]
         return CaptureResult(rgb, depth, K, T_bc, q, seg, float(self.data.time), width, height)
+
+    def _render_pass(self, r: mujoco.Renderer, *, segment: bool, want_rgb: bool = True
+                     ) -> tuple[np.ndarray | None, np.ndarray]:
+        """One OpenGL pass reading colour and depth together (``mujoco.Renderer``
+        renders them in two passes). Depth is converted from the reversed-Z buffer
+        to metric z-depth exactly as ``Renderer.render`` does (checked in the tests)."""
+        scene, ctx, rect = r._scene, r._mjr_context, r._rect
+        flags = scene.flags.copy()
+        try:
+            scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = segment
+            scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = segment
+            if r._gl_context:
+                r._gl_context.make_current()
+            rgb = np.empty((r.height, r.width, 3), dtype=np.uint8) if want_rgb or segment else None
+            raw = np.empty((r.height, r.width), dtype=np.float32)
+            mujoco.mjr_render(rect, scene, ctx)
+            mujoco.mjr_readPixels(rgb, raw, rect, ctx)
+        finally:
+            scene.flags[:] = flags
+        extent = self.model.stat.extent
+        zfar = np.float32(self.model.vis.map.zfar * extent)
+        znear = np.float32(self.model.vis.map.znear * extent)
+        c = -(zfar + znear) / (zfar - znear)
+        dd = -(np.float32(2) * zfar * znear) / (zfar - znear)
+        c = np.float32(-0.5) * c - np.float32(0.5)
+        dd = np.float32(-0.5) * dd
+        depth = (dd / (raw.astype(np.float64) + c)).astype(np.float32)
+        # OpenGL rows run bottom-up
+        depth = np.flipud(depth)
+        if rgb is not None:
+            rgb = np.flipud(rgb)
+        return rgb, np.ascontiguousarray(depth)
+
+    def _render_segmentation(self, r: mujoco.Renderer) -> np.ndarray:
+        rgb, _ = self._render_pass(r, segment=True)
+        code = rgb[..., 0].astype(np.int64) + (rgb[..., 1].astype(np.int64) << 8) + (
+            rgb[..., 2].astype(np.int64) << 16)
+        scene = r._scene
+        lut = np.zeros(scene.ngeom + 2, dtype=np.int32)
+        gtype = int(mujoco.mjtObj.mjOBJ_GEOM)
+        for g in scene.geoms[:scene.ngeom]:
+            if g.segid != -1 and g.objtype == gtype and 0 <= g.objid < self.model.ngeom:
+                lut[g.segid + 1] = self._seg_of_geom[g.objid]
+        return np.ascontiguousarray(lut[np.clip(code, 0, len(lut) - 1)])
 
     def _d435_noise(self, depth: np.ndarray, K: np.ndarray) -> np.ndarray:
         """D435-like depth: RMS error Z^2 * 0.08 / (f * 0.050 m) (Intel's model, the
