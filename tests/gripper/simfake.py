@@ -26,6 +26,10 @@ class ScriptedSim(sim_pb2_grpc.SimServiceServicer):
         self.fault = ""
         self.time = 0.0
         self.commands: list[sim_pb2.SimGripperCommand] = []
+        # Steps of simulated time the hand keeps moving after a command returns.
+        self.settle_steps = 0
+        self._unsettled = 0
+        self.steps = 0
         self.lock = threading.Lock()
 
     def _state(self) -> gripper_pb2.GripperState:
@@ -33,7 +37,7 @@ class ScriptedSim(sim_pb2_grpc.SimServiceServicer):
         # The sim's own two-finger geometry: pads 42 mm apart closed, 32 mm stroke.
         aperture = 0.042 + 0.032 * (1.0 - self.position) if two else 0.0
         s = gripper_pb2.GripperState(kind=self.kind, model="sim-hand", position=self.position,
-                                     aperture=aperture,
+                                     aperture=aperture, moving=self._unsettled > 0,
                                      holding=self.holding, fault=self.fault,
                                      current=0.4 if self.holding else 0.0, backend="mujoco")
         s.header.stamp = self.time
@@ -57,7 +61,15 @@ class ScriptedSim(sim_pb2_grpc.SimServiceServicer):
                 end, holding = self.contact, True
             self.time += abs(end - self.position) / request.speed
             self.position, self.holding = end, holding
+            self._unsettled = self.settle_steps
             return self._state()
+
+    def Step(self, request, context):
+        with self.lock:
+            self.steps += 1
+            self.time += request.duration
+            self._unsettled = max(0, self._unsettled - 1)
+            return sim_pb2.SimStepResponse(sim_time=self.time)
 
     def GetGripperState(self, request, context):
         with self.lock:

@@ -10,7 +10,9 @@ the way the hardware does (stalled short of closed with force up) and reports it
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
+from typing import Any
 
 import grpc
 
@@ -24,6 +26,9 @@ from eyegrasp.errors import (
 from eyegrasp.v1 import gripper_pb2, sim_pb2, sim_pb2_grpc
 from services.gripper.core import Command, GripperBackend, GripperState, HandSpec
 from services.gripper.protoconv import state_from_proto
+
+# Simulated seconds per Step while waiting for a hand that is still moving.
+SETTLE_STEP_S = 0.05
 
 _ACTIONS = {
     "open": sim_pb2.SimGripperCommand.ACTION_OPEN,
@@ -46,8 +51,9 @@ class SimBackend(GripperBackend):
     def __init__(self, spec: HandSpec, address: str, *, io_timeout_s: float = 0.5,
                  motion_timeout_s: float = 10.0,
                  channel_factory: Callable[[str], grpc.Channel] | None = None,
-                 **kw: float) -> None:
+                 settle_sim_s: float = 2.0, **kw: float) -> None:
         super().__init__(spec, **kw)
+        self.settle_sim_s = settle_sim_s
         self.address = address
         self.io_timeout_s = io_timeout_s
         self.motion_timeout_s = motion_timeout_s
@@ -73,7 +79,7 @@ class SimBackend(GripperBackend):
         self._channel = None
         self._stub = None
 
-    def _call(self, method: str, request: object, timeout: float) -> gripper_pb2.GripperState:
+    def _call(self, method: str, request: object, timeout: float) -> Any:
         assert self._stub is not None
         try:
             return getattr(self._stub, method)(request, timeout=timeout)
@@ -105,7 +111,21 @@ class SimBackend(GripperBackend):
         req = sim_pb2.SimGripperCommand(action=_ACTIONS[cmd.action], position=cmd.position,
                                         force=cmd.force, speed=cmd.speed)
         limit = self.motion_timeout_s if timeout is None else min(timeout, self.motion_timeout_s)
-        return self._to_state(self._call("GripperCommand", req, limit))
+        t_end = time.monotonic() + limit
+        state = self._to_state(self._call("GripperCommand", req, limit))
+        # The sim returns after a bounded settle time; a soft hand can still be wrapping.
+        # Let simulated time pass (Step, commands held) until it stops, as a driver
+        # waits on a real device, within the sim-time budget and the deadline.
+        sim_waited = 0.0
+        while state.moving and sim_waited < self.settle_sim_s:
+            left = t_end - time.monotonic()
+            if left <= 0:
+                raise DeadlineExceeded(f"sim gripper still moving after {limit:.2f} s")
+            self._call("Step", sim_pb2.SimStepRequest(duration=SETTLE_STEP_S),
+                       min(left, self.io_timeout_s))
+            sim_waited += SETTLE_STEP_S
+            state = self._read_state()
+        return state
 
     def _read_state(self) -> GripperState:
         return self._to_state(self._call("GetGripperState", gripper_pb2.GetGripperStateRequest(),
