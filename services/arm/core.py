@@ -56,6 +56,7 @@ class RobotMode:
     NO_CONTROLLER = -1
     DISCONNECTED = 0
     POWER_OFF = 3
+    POWER_ON = 4
     IDLE = 5
     RUNNING = 7
 
