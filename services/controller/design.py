@@ -186,7 +186,8 @@ def analogue_design(model: ContinuousModel, w: Weights) -> AnalogueDesign:
     Ro = check_weight("Ro", w.Ro, p, definite=True)
     A, B, C = model.A, model.B, model.C
     try:
-        Kc, P, _ = control.lqr(A, B, C.T @ Qc @ C, Rc)
+        Qx = C.T @ Qc @ C
+        Kc, P, _ = control.lqr(A, B, 0.5 * (Qx + Qx.T), Rc)
         Lc, Po, _ = control.lqe(A, np.eye(n), C, Qo, Ro)
     except (ValueError, np.linalg.LinAlgError, control.ControlArgument) as e:
         raise InvalidArgument(f"no stabilising Riccati solution for these weights: {e}") from None

@@ -1,0 +1,129 @@
+"""The gRPC service on port 0: every RPC, bad inputs and a Step stream."""
+
+import numpy as np
+import grpc
+import pytest
+
+from eyegrasp.service import Health, create_server, make_context
+from eyegrasp.config import load_config
+from eyegrasp.v1 import controller_pb2 as pb
+from eyegrasp.v1 import controller_pb2_grpc as pb_grpc
+from services.controller import closed_loop as cl
+from services.controller.plant import linearize
+from services.controller.server import build, matrix_to_proto
+
+
+@pytest.fixture(scope="module")
+def stub():
+    cell = load_config("configs/fake_cell.toml")
+    ctx = make_context("controller", cell, address="127.0.0.1:0")
+    bundle = build(ctx)
+    server, port, _ = create_server("127.0.0.1:0", bundle, health_reporter=ctx.health)
+    ch = grpc.insecure_channel(f"127.0.0.1:{port}")
+    try:
+        yield pb_grpc.ControllerServiceStub(ch)
+    finally:
+        ch.close()
+        server.stop(None)
+
+
+def _code(fn, req):
+    with pytest.raises(grpc.RpcError) as e:
+        fn(req, timeout=30)
+    return e.value.code(), e.value.details()
+
+
+def test_design_defaults_and_cache(stub):
+    a = stub.Design(pb.DesignRequest(), timeout=30)
+    b = stub.Design(pb.DesignRequest(), timeout=30)
+    assert a.design_id == b.design_id and a.design_id.startswith("d-")
+    assert (a.Kd.rows, a.Kd.cols) == (2, 4) and (a.Ld.rows, a.Ld.cols) == (4, 2)
+    assert 0 < a.spectral_radius < 1 and len(a.poles_re) == 8
+    assert a.reference_preview == pytest.approx(0.01) and a.kind == pb.DESIGN_KIND_PAPER
+    c = stub.Design(pb.DesignRequest(kind=pb.DESIGN_KIND_DELAY_COMPENSATING, tau_i=0.005, tau_o=0.003), timeout=30)
+    assert c.design_id != a.design_id and c.reference_preview > 0.015
+
+
+def test_identify_then_design_on_identified_model(stub):
+    r = stub.Identify(pb.IdentifyRequest(runs=20, samples_per_run=40, seed=0), timeout=60)
+    assert r.order == 4 and (r.A.rows, r.A.cols) == (4, 4)
+    assert dict((e.horizon, e.max_error) for e in r.output_errors)[0.1] < 1e-5
+    d = stub.Design(pb.DesignRequest(model_id=r.model_id), timeout=30)
+    assert d.spectral_radius < 1
+    s = stub.Simulate(pb.SimulateRequest(design_id=d.design_id, tau_i=0.005, tau_o=0.003, duration=2.0), timeout=60)
+    assert s.metrics.bounded and s.metrics.max_error < 0.05
+
+
+def test_simulate_with_trajectories_and_sweep(stub):
+    s = stub.Simulate(pb.SimulateRequest(design=pb.DesignRequest(), tau_i=0.005, tau_o=0.003, tau_s=0.0013,
+                                         reference=pb.REFERENCE_TYPE_2, duration=2.0, include_trajectories=True),
+                      timeout=60)
+    assert len(s.trajectories.t) == 201 and s.trajectories.y.rows == 201 and s.trajectories.u.rows == 200
+    sw = stub.ToleranceSweep(pb.ToleranceSweepRequest(design_id=s.design_id, tau_i=0.005, tau_o=0.003,
+                                                      duration=2.0, max_tau_s=0.004, tolerance=1e-4), timeout=120)
+    assert 0.0009 < sw.tolerable_tau_s < 0.0016 and len(sw.points) >= 3
+    assert any(not p.linear_stable for p in sw.points) and any(p.linear_stable for p in sw.points)
+
+
+def test_step_stream_matches_in_process_tracker(stub):
+    d = stub.Design(pb.DesignRequest(), timeout=30)
+    rng = np.random.default_rng(0)
+    ys = rng.normal(0, 0.1, (20, 2))
+    rs = cl.reference_type1((np.arange(20) + 1) * 0.01)
+
+    def reqs():
+        for k in range(20):
+            yield pb.StepRequest(design_id=d.design_id if k == 0 else "", y=ys[k].tolist(), r_next=rs[k].tolist())
+
+    out = list(stub.Step(reqs(), timeout=30))
+    from services.controller.core import ControllerCore  # independent in-process computation
+    core = ControllerCore()
+    _, entry = core.design()
+    tr = entry.tracker()
+    ref = np.array([tr.step(ys[k], rs[k]) for k in range(20)])
+    assert [o.k for o in out] == list(range(20))
+    np.testing.assert_allclose(np.array([o.u for o in out]), ref, rtol=1e-12, atol=1e-9)
+
+
+def test_step_stream_bad_inputs(stub):
+    d = stub.Design(pb.DesignRequest(), timeout=30)
+    with pytest.raises(grpc.RpcError) as e:
+        list(stub.Step(iter([pb.StepRequest(design_id="d-nope", y=[0, 0], r_next=[0, 0])]), timeout=10))
+    assert e.value.code() == grpc.StatusCode.NOT_FOUND
+    with pytest.raises(grpc.RpcError) as e:
+        list(stub.Step(iter([pb.StepRequest(design_id=d.design_id, y=[0], r_next=[0, 0])]), timeout=10))
+    assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+
+
+_B = linearize()[1]
+BAD_DESIGNS = [
+    (pb.DesignRequest(sample_time=-0.01), "sample time"),
+    (pb.DesignRequest(Qc=matrix_to_proto(-np.eye(2))), "positive semidefinite"),
+    (pb.DesignRequest(Rc=matrix_to_proto(np.zeros((2, 2)))), "positive definite"),
+    (pb.DesignRequest(Qc=pb.Matrix(rows=2, cols=2, data=[1, 0, 0, float("nan")])), "non-finite"),
+    (pb.DesignRequest(Qc=pb.Matrix(rows=2, cols=2, data=[1, 0, 0])), "needs 4 values"),
+    (pb.DesignRequest(Ro=matrix_to_proto(np.eye(3))), "Ro must be 2x2"),
+    (pb.DesignRequest(Qo=matrix_to_proto(1e12 * _B @ _B.T)), "unstable"),
+    (pb.DesignRequest(kind=pb.DESIGN_KIND_DELAY_COMPENSATING, tau_i=-1.0), "tau_i"),
+]
+
+
+@pytest.mark.parametrize("req, msg", BAD_DESIGNS)
+def test_bad_design_is_invalid_argument(stub, req, msg):
+    code, details = _code(stub.Design, req)
+    assert code == grpc.StatusCode.INVALID_ARGUMENT and msg in details
+
+
+def test_bad_simulate_and_unknown_ids(stub):
+    code, _ = _code(stub.Simulate, pb.SimulateRequest(design=pb.DesignRequest(), tau_s=float("nan")))
+    assert code == grpc.StatusCode.INVALID_ARGUMENT
+    code, _ = _code(stub.Simulate, pb.SimulateRequest(design=pb.DesignRequest(), duration=-1))
+    assert code == grpc.StatusCode.INVALID_ARGUMENT
+    code, _ = _code(stub.Simulate, pb.SimulateRequest())
+    assert code == grpc.StatusCode.INVALID_ARGUMENT
+    code, _ = _code(stub.Simulate, pb.SimulateRequest(design_id="d-missing"))
+    assert code == grpc.StatusCode.NOT_FOUND
+    code, _ = _code(stub.Design, pb.DesignRequest(model_id="m-missing"))
+    assert code == grpc.StatusCode.NOT_FOUND
+    code, _ = _code(stub.Identify, pb.IdentifyRequest(sample_time=-1))
+    assert code == grpc.StatusCode.INVALID_ARGUMENT
