@@ -483,7 +483,7 @@ class FakeURController:
                     send(rtde.pack(ptype, struct.pack(">IIII", *CONTROLLER_VERSION)))
                 elif ptype == rtde.SETUP_OUTPUTS:
                     if version >= 2:
-                        (freq,) = struct.unpack(">d", payload[:8])
+                        (_freq,) = struct.unpack(">d", payload[:8])
                         names = payload[8:].decode().split(",")
                     else:
                         names = payload.decode().split(",")

@@ -8,6 +8,7 @@ trapezoid duration D/v + v/a (D >= v^2/a), triangle 2 sqrt(D/a).
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 
@@ -198,7 +199,7 @@ def test_missed_deadline_stops_the_arm(rig: Rig) -> None:
 
 
 def test_second_motion_while_moving_is_refused(rig: Rig) -> None:
-    t, out = _start_long_move(rig)
+    t, _ = _start_long_move(rig)
     with pytest.raises(grpc.RpcError) as ei:
         movej(rig, HOME)
     assert ei.value.code() == grpc.StatusCode.FAILED_PRECONDITION
@@ -295,7 +296,7 @@ def test_stream_state_rate_and_decimation(rig: Rig) -> None:
         if len(seqs) == 40:
             break
     stream.cancel()
-    assert all(b > a for a, b in zip(seqs, seqs[1:], strict=False))
+    assert all(b > a for a, b in itertools.pairwise(seqs))
     if rig.name == "fake":  # the fake controller's clock runs TIME_SCALE times faster
         assert np.median(np.diff(stamps)) == pytest.approx(1 / 125, rel=0.25)
     else:  # the controller rate in wall time
