@@ -122,3 +122,15 @@ def test_no_publish_flag(served_fake: Served) -> None:
     assert zp.published == n
     served_fake.stub.Capture(perception_pb2.CaptureRequest(), timeout=20)
     assert zp.published > n
+
+
+def test_fuzz_every_rpc_gives_clean_status() -> None:
+    from eyegrasp.testing import fuzz_service
+
+    s = Served(cell_config({"fake_objects": 1}, zenoh=False))
+    try:
+        seen = fuzz_service(s.channel, perception_pb2.DESCRIPTOR.services_by_name[
+            "PerceptionService"], max_examples=12, timeout=20.0)
+        assert set(seen) == {"Capture", "GetCloud"}
+    finally:
+        s.close()
