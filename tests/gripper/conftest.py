@@ -21,12 +21,11 @@ from services.gripper.backends.qbsofthand import QbSoftHandBackend
 from services.gripper.core import GripperBackend, HandSpec, hand_spec
 from services.gripper.fakes.qbsofthand_device import FakeQbSoftHand
 from services.gripper.fakes.robotiq_device import FakeRobotiq2F85
+from services.gripper.fakes.sim_standin import SimProcessStandIn
 from services.gripper.fakes.urcap_device import FakeUrcap
 from services.gripper.fakes.xeg32_device import FakeXeg32
 from services.gripper.options import GripperOptions
 from services.gripper.server import make_bundle
-
-from .simfake import SimProcessStandIn
 
 TEST_OPTIONS = dict(health_period_s=0.05, io_timeout_s=0.3, motion_timeout_s=5.0,
                     poll_period_s=0.005)

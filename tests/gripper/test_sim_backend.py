@@ -7,9 +7,8 @@ import pytest
 from eyegrasp.errors import Unavailable
 from eyegrasp.v1 import common_pb2
 from services.gripper.backends import make_backend
+from services.gripper.fakes.sim_standin import SimProcessStandIn
 from services.gripper.options import GripperOptions
-
-from .simfake import SimProcessStandIn
 
 
 @pytest.fixture

@@ -1,4 +1,4 @@
-"""A small scripted SimService (gripper RPCs only) for the sim backend's tests.
+"""A small scripted SimService (gripper RPCs only) for the sim backend's tests and benchmark.
 
 Independent of the gripper code under test: its own kinematics (closure moves to the
 target, stops at the object's contact closure, holding when stopped short with force
