@@ -24,7 +24,9 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -342,6 +344,10 @@ class World:
         self._cache: dict[tuple, _Built] = {}
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
         self._renderer_model: mujoco.MjModel | None = None
+        # EGL contexts are bound to the thread that made them current: every OpenGL
+        # call (renderer creation, rendering, closing) runs on this one thread.
+        self._gl: ThreadPoolExecutor | None = None
+        self._gl_lock = threading.Lock()
         self.built: _Built | None = None
         self.model: mujoco.MjModel | None = None
         self.data: mujoco.MjData | None = None
@@ -942,7 +948,14 @@ class World:
         return self.gripper_state()
 
     # .............................................................. camera
+    def _on_gl_thread(self, fn):
+        with self._gl_lock:
+            if self._gl is None:
+                self._gl = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-gl")
+        return self._gl.submit(fn).result()
+
     def _renderer(self, width: int, height: int) -> mujoco.Renderer:
+        """The renderer of this size for the current model (call on the GL thread)."""
         if self._renderer_model is not self.model:
             for r in self._renderers.values():
                 r.close()
@@ -963,15 +976,18 @@ class World:
         height = height or hands.CAMERA_HEIGHT
         if not (16 <= width <= 1280 and 16 <= height <= 960):
             raise InvalidArgument(f"image size must be 16..1280 x 16..960, got {width} x {height}")
-        r = self._renderer(width, height)
         cid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
         fovy = float(self.model.cam_fovy[cid])
         K = hands.camera_intrinsics(width, height, fovy)
-        r.update_scene(self.data, camera=camera)
-        rgb, depth = self._render_pass(r, segment=False, want_rgb=not depth_only)
-        seg = None
-        if segmentation:
-            seg = self._render_segmentation(r)
+
+        def render() -> tuple[np.ndarray | None, np.ndarray, np.ndarray | None]:
+            r = self._renderer(width, height)
+            r.update_scene(self.data, camera=camera)
+            rgb_, depth_ = self._render_pass(r, segment=False, want_rgb=not depth_only)
+            seg_ = self._render_segmentation(r) if segmentation else None
+            return rgb_, depth_, seg_
+
+        rgb, depth, seg = self._on_gl_thread(render)
         lo, hi = hands.CAMERA_DEPTH_RANGE
         if camera == "wrist":
             depth[(depth < lo) | (depth > hi)] = 0.0
@@ -1130,6 +1146,15 @@ class World:
         return float(self.data.time)
 
     def close(self) -> None:
-        for r in self._renderers.values():
-            r.close()
-        self._renderers = {}
+        """Free the renderers (on the GL thread) and stop that thread."""
+        if self._gl is None:
+            return
+
+        def free() -> None:
+            for r in self._renderers.values():
+                r.close()
+            self._renderers = {}
+
+        self._gl.submit(free).result()
+        self._gl.shutdown(wait=True)
+        self._gl = None
