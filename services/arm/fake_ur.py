@@ -100,6 +100,7 @@ class FakeURController:
         self.errors: list[str] = []
         self.dashboard_log: list[str] = []
         self._lock = threading.RLock()
+        self._received = threading.Condition()
         self._program: _Program | None = None
         self._ps_time: float | None = None
         self._listeners: dict[str, socket.socket] = {}
@@ -233,14 +234,14 @@ class FakeURController:
     # --- programs ---------------------------------------------------------------------
     def run_script(self, text: str) -> None:
         """Compile and start ``text``, replacing the running program."""
-        self.programs_received += 1
-        self.scripts.append(text)
         try:
             name, statements = urscript.parse_program(text)
         except urscript.ScriptError as e:
             self.errors.append(str(e))
             log.warning("fake UR: compile error: %s", e)
+            self._count(text)
             return
+        self._count(text)
         with self._lock:
             if self.robot_mode != RobotMode.RUNNING or self.model.protective_stop:
                 self.errors.append(f"program {name} not started: robot not running / stopped")
@@ -256,6 +257,17 @@ class FakeURController:
             prog.thread = threading.Thread(target=self._run, args=(prog,), daemon=True,
                                            name=f"fake-ur-prog-{name}")
             prog.thread.start()
+
+    def _count(self, text: str) -> None:
+        with self._received:
+            self.programs_received += 1
+            self.scripts.append(text)
+            self._received.notify_all()
+
+    def wait_programs(self, n: int, timeout: float) -> bool:
+        """Block until ``n`` programs were received (compiled or refused)."""
+        with self._received:
+            return self._received.wait_for(lambda: self.programs_received >= n, timeout)
 
     def _abort_program(self) -> None:
         with self._lock:

@@ -40,6 +40,7 @@ class Rig:
     can_clear_protective_stop: bool = True
     #: the state feed shows the arm moving (the sim answers only between calls)
     live_state_in_motion: bool = True
+    controller: Any = None
     _stops: list[Callable[[], None]] = field(default_factory=list)
 
     def state(self) -> arm_pb2.ArmState:
@@ -141,7 +142,7 @@ def make_ur(options: ArmOptions) -> Rig:
     ch, stub = _client(port)
     rig = Rig("ur", stub, ch, be, health, port, protective_stop=ctl.protective_stop,
               disconnect=ctl.disconnect, reconnect=ctl.reconnect,
-              motions_seen=lambda: ctl.programs_received)
+              motions_seen=lambda: ctl.programs_received, controller=ctl)
     rig._stops = [ch.close, *stops, ctl.close]
     return rig
 
