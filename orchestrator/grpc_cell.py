@@ -130,14 +130,19 @@ class GrpcCell:
     answer UNIMPLEMENTED)."""
 
     def __init__(self, channels: dict[str, grpc.Channel], *,
-                 send_cloud: bool = True) -> None:
-        missing = [n for n in ("arm", "gripper", "perception") if n not in channels]
+                 send_cloud: bool = True, direct_sim: bool = False) -> None:
+        needed = ("sim", "perception") if direct_sim else ("arm", "gripper", "perception")
+        missing = [n for n in needed if n not in channels]
         if missing:
             raise ValueError(f"GrpcCell needs channels for {missing}")
         self.channels = channels
         self.send_cloud = send_cloud
-        self.arm = arm_pb2_grpc.ArmServiceStub(channels["arm"])
-        self.gripper = gripper_pb2_grpc.GripperServiceStub(channels["gripper"])
+        # direct_sim: arm and gripper commands go straight to the SimService (same
+        # semantics, one hop less), e.g. for data collection with an in-process sim.
+        self.direct_sim = direct_sim
+        self.arm = arm_pb2_grpc.ArmServiceStub(channels["arm"]) if "arm" in channels else None
+        self.gripper = (gripper_pb2_grpc.GripperServiceStub(channels["gripper"])
+                        if "gripper" in channels else None)
         self.perception = perception_pb2_grpc.PerceptionServiceStub(channels["perception"])
         self.predictor = (predictor_pb2_grpc.PredictorServiceStub(channels["predictor"])
                           if "predictor" in channels else None)
@@ -178,25 +183,45 @@ class GrpcCell:
 
     def move_j(self, q: np.ndarray, *, timeout: float):  # noqa: ANN201
         req = arm_pb2.MoveJRequest(q=[float(v) for v in q])
+        if self.direct_sim:
+            return self._start("sim.ArmMoveJ", self.sim.ArmMoveJ, req, timeout, _motion)
         return self._start("arm.MoveJ", self.arm.MoveJ, req, timeout, _motion)
 
     def move_l(self, T_base_tcp: np.ndarray, *, timeout: float):  # noqa: ANN201
         req = arm_pb2.MoveLRequest(pose=convert.pose_to_proto(T_base_tcp))
+        if self.direct_sim:
+            return self._start("sim.ArmMoveL", self.sim.ArmMoveL, req, timeout, _motion)
         return self._start("arm.MoveL", self.arm.MoveL, req, timeout, _motion)
 
     def stop_arm(self, *, timeout: float):  # noqa: ANN201
-        return self._start("arm.Stop", self.arm.Stop, arm_pb2.StopRequest(), timeout,
-                           lambda s: convert.joints_from_proto(s.joints))
+        conv = (lambda s: convert.joints_from_proto(s.joints))  # noqa: E731
+        if self.direct_sim:
+            return self._start("sim.ArmStop", self.sim.ArmStop, arm_pb2.StopRequest(), timeout,
+                               conv)
+        return self._start("arm.Stop", self.arm.Stop, arm_pb2.StopRequest(), timeout, conv)
+
+    def _sim_gripper(self, name: str, action: int, timeout: float, force: float = 0.0):  # noqa: ANN202
+        req = sim_pb2.SimGripperCommand(action=action, force=float(force))
+        return self._start(name, self.sim.GripperCommand, req, timeout, _gripper)
 
     def gripper_open(self, *, timeout: float):  # noqa: ANN201
+        if self.direct_sim:
+            return self._sim_gripper("sim.GripperOpen", sim_pb2.SimGripperCommand.ACTION_OPEN,
+                                     timeout)
         return self._start("gripper.Open", self.gripper.Open, gripper_pb2.OpenRequest(),
                            timeout, _gripper)
 
     def gripper_close(self, force: float, *, timeout: float):  # noqa: ANN201
+        if self.direct_sim:
+            return self._sim_gripper("sim.GripperClose", sim_pb2.SimGripperCommand.ACTION_CLOSE,
+                                     timeout, force)
         return self._start("gripper.Close", self.gripper.Close,
                            gripper_pb2.CloseRequest(force=float(force)), timeout, _gripper)
 
     def gripper_state(self, *, timeout: float):  # noqa: ANN201
+        if self.direct_sim:
+            return self._start("sim.GetGripperState", self.sim.GetGripperState,
+                               gripper_pb2.GetGripperStateRequest(), timeout, _gripper)
         return self._start("gripper.GetState", self.gripper.GetState,
                            gripper_pb2.GetGripperStateRequest(), timeout, _gripper)
 

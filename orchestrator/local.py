@@ -31,7 +31,8 @@ class LocalCell:
 
     def __init__(self, cell: CellConfig, names: list[str], *,
                  options: dict[str, dict[str, Any]] | None = None,
-                 builds: dict[str, Any] | None = None, ready_timeout: float = 60.0) -> None:
+                 builds: dict[str, Any] | None = None, ready_timeout: float = 60.0,
+                 direct_sim: bool = False) -> None:
         order = [n for stage in START_ORDER for n in stage]
         unknown = [n for n in names if n not in order]
         if unknown:
@@ -41,6 +42,7 @@ class LocalCell:
         self.options = options or {}
         self.builds = builds or {}
         self.ready_timeout = ready_timeout
+        self.direct_sim = direct_sim
         self.servers: dict[str, grpc.Server] = {}
         self.contexts: dict[str, Any] = {}
         self.addresses: dict[str, str] = {}
@@ -64,7 +66,7 @@ class LocalCell:
                     raise RuntimeError(f"in-process {name} did not become SERVING within "
                                        f"{self.ready_timeout:g} s")
             chans = {n: grpc.insecure_channel(a) for n, a in self.addresses.items()}
-            self.grpc_cell = GrpcCell(chans)
+            self.grpc_cell = GrpcCell(chans, direct_sim=self.direct_sim)
         except BaseException:
             self.stop()
             raise

@@ -452,9 +452,11 @@ class Supervisor:
                     if code == grpc.StatusCode.CANCELLED:
                         return
                     if code == grpc.StatusCode.DEADLINE_EXCEEDED:
-                        log.error("%s not SERVING within %.0f s", name,
-                                  self.options.ready_timeout)
-                        return
+                        if svc.phase is Phase.STARTING:
+                            log.error("%s not SERVING within %.0f s", name,
+                                      self.options.ready_timeout)
+                            return
+                        continue  # the start deadline passed after it served: watch on
                     # UNAVAILABLE: the server went away (exit is handled by _wait) or
                     # restarted its health service; watch again.
                 finally:
