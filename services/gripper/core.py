@@ -202,6 +202,7 @@ class GripperBackend(abc.ABC):
         self.lock = threading.RLock()
         self._connected = False
         self._seq = 0
+        self._latest: GripperState | None = None
 
     # -- public API ---------------------------------------------------------------
     @property
@@ -248,6 +249,19 @@ class GripperBackend(abc.ABC):
             self._require_connected()
             return self._stamp(self._read_state())
 
+    def peek(self) -> GripperState:
+        """A fresh state when the link is free; during a motion, the last state the
+        driver observed while polling (so a state stream shows the hand moving)."""
+        if self.lock.acquire(blocking=False):
+            try:
+                return self.state()
+            finally:
+                self.lock.release()
+        latest = self._latest
+        if latest is not None:
+            return latest
+        return self.state()  # nothing observed yet: wait for the link
+
     def close_connection(self) -> None:
         with self.lock:
             if self._connected:
@@ -271,7 +285,12 @@ class GripperBackend(abc.ABC):
 
     def _stamp(self, state: GripperState) -> GripperState:
         self._seq += 1
-        return replace(state, seq=self._seq, backend=self.name)
+        self._latest = replace(state, seq=self._seq, backend=self.name)
+        return self._latest
+
+    def _observe(self, state: GripperState) -> None:
+        """Drivers call this with each state polled during a motion (see :meth:`peek`)."""
+        self._stamp(state)
 
     @abc.abstractmethod
     def _connect(self) -> None: ...

@@ -141,7 +141,7 @@ class GripperServicer(gripper_pb2_grpc.GripperServiceServicer):
         done = threading.Event()
         context.add_callback(done.set)
         while context.is_active():
-            yield self._guard(self.backend.state)
+            yield self._guard(self.backend.peek)
             if done.wait(period):
                 break
 

@@ -168,3 +168,26 @@ def test_state_stream(served: Served) -> None:
 def test_stream_rejects_bad_rate(served: Served) -> None:
     stream = served.stub.StreamState(gripper_pb2.StreamGripperStateRequest(rate_hz=-1), timeout=T)
     assert _code(next, stream) == grpc.StatusCode.INVALID_ARGUMENT
+
+
+@pytest.mark.parametrize("rig_name", ["qbsofthand", "robotiq2f85", "xeg32"])
+def test_stream_shows_the_hand_moving_during_a_slow_close(rig_name: str) -> None:
+    """The stream keeps going while a command holds the device (polled states)."""
+    for s in serve_rig(RIG_FACTORIES[rig_name]()):
+        stream = s.stub.StreamState(gripper_pb2.StreamGripperStateRequest(rate_hz=200),
+                                    timeout=T)
+        assert next(stream).position <= TOL
+        fut = s.stub.Close.future(gripper_pb2.CloseRequest(speed=0.2), timeout=T)
+        seen_moving = []
+        for msg in stream:
+            if msg.moving:
+                seen_moving.append(msg.position)
+            if fut.done() and len(seen_moving) >= 2:
+                break
+            if fut.done() and not msg.moving:
+                break
+        stream.cancel()
+        assert fut.result().position >= 1 - TOL
+        assert len(seen_moving) >= 2, seen_moving
+        assert seen_moving == sorted(seen_moving)  # closing monotonically
+        assert 0 < seen_moving[0] < 1

@@ -165,3 +165,12 @@ def test_urcap_refused_connection_is_unavailable() -> None:
     b = RobotiqUrcapBackend(hand_spec("robotiq2f85"), "127.0.0.1", port, io_timeout_s=0.1)
     with pytest.raises(Unavailable, match="cannot connect"):
         b.connect()
+
+
+def test_robotiq_deadline(robotiq) -> None:
+    from eyegrasp.errors import DeadlineExceeded
+
+    dev, b = robotiq
+    b.connect()
+    with pytest.raises(DeadlineExceeded, match="not done within"):
+        b.close(speed=0.01, timeout=0.03)

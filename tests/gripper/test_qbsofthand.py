@@ -146,3 +146,21 @@ def test_missing_port_is_unavailable() -> None:
     b = QbSoftHandBackend(qb_spec_fast(), "/dev/does-not-exist-qb")
     with pytest.raises(Unavailable, match="cannot open serial port"):
         b.connect()
+
+
+def test_motion_past_its_deadline_stops_the_hand() -> None:
+    from eyegrasp.errors import DeadlineExceeded
+
+    dev = FakeQbSoftHand(ticks_per_s=19000 / 0.1)
+    b = _backend(dev)
+    try:
+        b.connect()
+        with pytest.raises(DeadlineExceeded, match="not done within 0.05 s"):
+            b.close(speed=0.05, timeout=0.05)  # a 2 s ramp
+        # the last reference sent is where the hand was: it stopped short
+        ref = qb.int16s([f for f in dev.received if f.cmd == 148][-1].data)[0]
+        assert 0 < ref < 19000 / 2
+        assert b.state().position < 0.5
+    finally:
+        b.close_connection()
+        dev.close()

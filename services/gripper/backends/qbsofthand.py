@@ -243,6 +243,7 @@ class QbSoftHandBackend(GripperBackend):
                 raise FailedPrecondition(f"gripper fault: {self._where()}: motors deactivated "
                                          "during the motion")
             verdict = watch.update(self._closure(ticks))
+            self._observe(self._state(ticks, current, active, moving=verdict == "moving"))
             if frac >= 1.0 and verdict != "moving":
                 self._last_ticks = ticks
                 return self._state(ticks, current, active, moving=False)

@@ -163,6 +163,7 @@ class Robotiq2F85Backend(GripperBackend):
         deadline = time.monotonic() + limit
         while True:
             s = self._status()
+            self._observe(self._to_state(s))
             if fault := fault_text(s):
                 raise FailedPrecondition(f"gripper fault during the motion: {fault}")
             # Done once the request echo shows our target and the object status settled.

@@ -125,6 +125,7 @@ class SimBackend(GripperBackend):
                        min(left, self.io_timeout_s))
             sim_waited += SETTLE_STEP_S
             state = self._read_state()
+            self._observe(state)
         return state
 
     def _read_state(self) -> GripperState:

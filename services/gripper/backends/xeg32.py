@@ -145,6 +145,7 @@ class Xeg32Backend(GripperBackend):
         deadline = time.monotonic() + limit
         while True:
             bits, now, alarm = self._status()
+            self._observe(self._to_state(bits, now, alarm))
             if bits & B_ALARM:
                 raise FailedPrecondition(f"gripper fault during the motion: alarm code {alarm}")
             done = not bits & B_MOVING and (
