@@ -1,0 +1,49 @@
+"""ROS 2 sensor_msgs/PointCloud2 CDR encoding and the optional ROS 2 Zenoh key."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from eyegrasp.v1 import perception_pb2
+from services.perception.publish import pointcloud2_cdr, pointcloud2_from_cdr
+from tests.perception.conftest import Served, cell_config
+
+
+def test_pointcloud2_round_trip_and_layout() -> None:
+    xyz = np.random.default_rng(0).normal(size=(3000, 3)).astype(np.float32)
+    data = pointcloud2_cdr(xyz, "base", 12.25)
+    back, frame_id, stamp = pointcloud2_from_cdr(data)
+    np.testing.assert_array_equal(back, xyz)
+    assert frame_id == "base" and stamp == 12.25
+    # CDR little-endian encapsulation header, then the raw float32 block is inside
+    assert data[:2] == b"\x00\x01"
+    assert xyz.tobytes() in data
+
+
+def test_ros2_key_receives_pointcloud2() -> None:
+    from eyegrasp.zenoh_session import open_session, wait_for_matching
+
+    s = Served(cell_config({"ros2_key": "rt/eyegrasp/object_cloud"}))
+    got: list[bytes] = []
+    done = threading.Event()
+    try:
+        with open_session(s.cell.zenoh, "orchestrator") as z:
+            def on_sample(sample) -> None:  # type: ignore[no-untyped-def]
+                got.append(sample.payload.to_bytes())
+                done.set()
+
+            sub = z.declare_subscriber("rt/eyegrasp/object_cloud", on_sample)
+            probe = s.ctx.zenoh().declare_publisher("rt/eyegrasp/object_cloud")
+            assert wait_for_matching(probe, 10.0)
+            probe.undeclare()
+            resp = s.stub.Capture(perception_pb2.CaptureRequest(seed=0), timeout=20)
+            assert done.wait(10.0)
+            xyz, frame_id, _ = pointcloud2_from_cdr(got[0])
+            sent = np.frombuffer(resp.objects[0].cloud.xyz, "<f4").reshape(-1, 3)
+            np.testing.assert_array_equal(xyz, sent)
+            assert frame_id == "base"
+            sub.undeclare()
+    finally:
+        s.close()
