@@ -22,18 +22,28 @@ class CaptureRequest(_message.Message):
     def __init__(self, object_class: _Optional[_Union[_common_pb2.ObjectClass, str]] = ..., num_points: _Optional[int] = ..., include_frame: _Optional[bool] = ..., no_publish: _Optional[bool] = ..., seed: _Optional[int] = ...) -> None: ...
 
 class Detection(_message.Message):
-    __slots__ = ("box", "object_class", "score", "label", "detector")
+    __slots__ = ("box", "object_class", "score", "label", "detector", "object_name")
     BOX_FIELD_NUMBER: _ClassVar[int]
     OBJECT_CLASS_FIELD_NUMBER: _ClassVar[int]
     SCORE_FIELD_NUMBER: _ClassVar[int]
     LABEL_FIELD_NUMBER: _ClassVar[int]
     DETECTOR_FIELD_NUMBER: _ClassVar[int]
+    OBJECT_NAME_FIELD_NUMBER: _ClassVar[int]
     box: _common_pb2.Box2D
     object_class: _common_pb2.ObjectClass
     score: float
     label: str
     detector: str
-    def __init__(self, box: _Optional[_Union[_common_pb2.Box2D, _Mapping]] = ..., object_class: _Optional[_Union[_common_pb2.ObjectClass, str]] = ..., score: _Optional[float] = ..., label: _Optional[str] = ..., detector: _Optional[str] = ...) -> None: ...
+    object_name: str
+    def __init__(self, box: _Optional[_Union[_common_pb2.Box2D, _Mapping]] = ..., object_class: _Optional[_Union[_common_pb2.ObjectClass, str]] = ..., score: _Optional[float] = ..., label: _Optional[str] = ..., detector: _Optional[str] = ..., object_name: _Optional[str] = ...) -> None: ...
+
+class SkippedDetection(_message.Message):
+    __slots__ = ("detection", "reason")
+    DETECTION_FIELD_NUMBER: _ClassVar[int]
+    REASON_FIELD_NUMBER: _ClassVar[int]
+    detection: Detection
+    reason: str
+    def __init__(self, detection: _Optional[_Union[Detection, _Mapping]] = ..., reason: _Optional[str] = ...) -> None: ...
 
 class ObjectCloud(_message.Message):
     __slots__ = ("cloud_id", "detection", "cloud", "centroid", "raw_points", "joints")
@@ -52,18 +62,20 @@ class ObjectCloud(_message.Message):
     def __init__(self, cloud_id: _Optional[str] = ..., detection: _Optional[_Union[Detection, _Mapping]] = ..., cloud: _Optional[_Union[_common_pb2.PointCloud, _Mapping]] = ..., centroid: _Optional[_Union[_common_pb2.Vector3, _Mapping]] = ..., raw_points: _Optional[int] = ..., joints: _Optional[_Union[_common_pb2.JointState, _Mapping]] = ...) -> None: ...
 
 class CaptureResponse(_message.Message):
-    __slots__ = ("header", "objects", "frame", "capture_time", "process_time")
+    __slots__ = ("header", "objects", "frame", "capture_time", "process_time", "skipped")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     OBJECTS_FIELD_NUMBER: _ClassVar[int]
     FRAME_FIELD_NUMBER: _ClassVar[int]
     CAPTURE_TIME_FIELD_NUMBER: _ClassVar[int]
     PROCESS_TIME_FIELD_NUMBER: _ClassVar[int]
+    SKIPPED_FIELD_NUMBER: _ClassVar[int]
     header: _common_pb2.Header
     objects: _containers.RepeatedCompositeFieldContainer[ObjectCloud]
     frame: _common_pb2.RGBDFrame
     capture_time: float
     process_time: float
-    def __init__(self, header: _Optional[_Union[_common_pb2.Header, _Mapping]] = ..., objects: _Optional[_Iterable[_Union[ObjectCloud, _Mapping]]] = ..., frame: _Optional[_Union[_common_pb2.RGBDFrame, _Mapping]] = ..., capture_time: _Optional[float] = ..., process_time: _Optional[float] = ...) -> None: ...
+    skipped: _containers.RepeatedCompositeFieldContainer[SkippedDetection]
+    def __init__(self, header: _Optional[_Union[_common_pb2.Header, _Mapping]] = ..., objects: _Optional[_Iterable[_Union[ObjectCloud, _Mapping]]] = ..., frame: _Optional[_Union[_common_pb2.RGBDFrame, _Mapping]] = ..., capture_time: _Optional[float] = ..., process_time: _Optional[float] = ..., skipped: _Optional[_Iterable[_Union[SkippedDetection, _Mapping]]] = ...) -> None: ...
 
 class GetCloudRequest(_message.Message):
     __slots__ = ("cloud_id",)

@@ -106,7 +106,7 @@ def detection_to_proto(d) -> perception_pb2.Detection:  # type: ignore[no-untype
     return perception_pb2.Detection(
         box=common_pb2.Box2D(x_min=x0, y_min=y0, x_max=x1, y_max=y1),
         object_class=CLASS_TO_PROTO[d.object_class], score=float(d.score), label=d.label,
-        detector=d.detector)
+        detector=d.detector, object_name=d.name)
 
 
 def object_cloud_to_proto(obj) -> perception_pb2.ObjectCloud:  # type: ignore[no-untyped-def]

@@ -24,6 +24,7 @@ from services.perception.core import Perception
 from services.perception.factory import make_detector, make_source
 from services.perception.frame_proto import (
     class_from_proto,
+    detection_to_proto,
     frame_to_proto,
     object_cloud_to_proto,
 )
@@ -52,6 +53,8 @@ class PerceptionServicer(perception_pb2_grpc.PerceptionServiceServicer):
             header=convert.header("base", res.frame.stamp, res.frame.seq),
             capture_time=res.capture_time, process_time=res.process_time)
         resp.objects.extend(object_cloud_to_proto(o) for o in res.objects)
+        resp.skipped.extend(perception_pb2.SkippedDetection(detection=detection_to_proto(d),
+                                                            reason=r) for d, r in res.skipped)
         if request.include_frame:
             resp.frame.CopyFrom(frame_to_proto(res.frame))
         return resp

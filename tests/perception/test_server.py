@@ -134,3 +134,29 @@ def test_fuzz_every_rpc_gives_clean_status() -> None:
         assert set(seen) == {"Capture", "GetCloud"}
     finally:
         s.close()
+
+
+def test_skipped_detection_is_reported() -> None:
+    """A chop box that holds only part of the scene: the object outside is skipped
+    with its reason, the capture still returns the others."""
+    # fake scenes put objects at x in [0.40, 0.60]; cut at x = 0.5
+    s = Served(cell_config({"fake_objects": 2, "fake_seed": 0, "chop_from_scene": False,
+                            "chop_min": [0.2, -0.4, 0.005], "chop_max": [0.5, 0.4, 0.6]},
+                           zenoh=False))
+    try:
+        for _ in range(10):  # find a scene with one object on each side
+            try:
+                resp = s.stub.Capture(perception_pb2.CaptureRequest(), timeout=20)
+            except grpc.RpcError as e:  # both objects outside: no cloud at all
+                assert e.code() == grpc.StatusCode.FAILED_PRECONDITION
+                assert "outside the chop box" in e.details()
+                continue
+            if resp.skipped:
+                break
+        else:
+            pytest.fail("no scene with a skipped object in 10 tries")
+        assert resp.objects and "outside the chop box" in resp.skipped[0].reason
+        xyz = np.frombuffer(resp.objects[0].cloud.xyz, "<f4").reshape(-1, 3)
+        assert xyz[:, 0].max() <= 0.5 + 1e-6
+    finally:
+        s.close()

@@ -39,6 +39,7 @@ def test_sim_source_clouds_match_the_shapes() -> None:
         for obj in resp.objects:
             xyz = convert.cloud_from_proto(obj.cloud)
             assert obj.detection.label in ("ball", "bottle", "bowl")  # from GetScene
+            assert obj.detection.object_name.startswith("obj")
             # every point lies on one of the analytic shapes: nearest-shape distance
             d = np.min([_dist(s, xyz) for s in sim.shapes], axis=0)
             assert d.max() < 1e-5
