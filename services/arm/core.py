@@ -50,6 +50,9 @@ DEFAULT_JOINT_ACCELERATION = 1.4
 DEFAULT_TOOL_SPEED = 0.25
 DEFAULT_TOOL_ACCELERATION = 1.2
 DEFAULT_STOP_DECELERATION = 2.0
+#: Joint speed (rad/s) below which an arm with no program running counts as standing
+#: still and accepts the next motion (a servoed arm settles with a little residue).
+STILL_SPEED = 0.01
 
 
 class RobotMode:
@@ -99,7 +102,7 @@ class ArmStatus:
 
     @property
     def moving(self) -> bool:
-        return bool(np.abs(self.qd).max() > 1e-3) or self.program_running
+        return bool(np.abs(self.qd).max() > STILL_SPEED) or self.program_running
 
 
 @dataclass(frozen=True)

@@ -39,7 +39,10 @@ from services.arm.options import ArmOptions
 log = logging.getLogger("eyegrasp.arm.sim")
 
 
-def status_from_proto(msg: arm_pb2.ArmState, backend: str, scaling: float) -> ArmStatus:
+def status_from_proto(msg: arm_pb2.ArmState, backend: str, scaling: float,
+                      in_motion: bool | None = None) -> ArmStatus:
+    """``in_motion``: whether our motion call is in flight (the sim reports its servoed
+    arm as moving while it settles; the program is ours, so we know better)."""
     q = np.array(msg.joints.position, dtype=float)
     qd = np.array(msg.joints.velocity, dtype=float) if msg.joints.velocity else np.zeros(6)
     if q.shape != (6,) or qd.shape != (6,) or not np.all(np.isfinite(q)):
@@ -47,8 +50,11 @@ def status_from_proto(msg: arm_pb2.ArmState, backend: str, scaling: float) -> Ar
     eff = np.array(msg.joints.effort, dtype=float) if len(msg.joints.effort) == 6 else None
     return ArmStatus(
         q=q, qd=qd, T_base_tcp=convert.pose_from_proto(msg.tcp), robot_mode=msg.robot_mode,
-        safety_mode=msg.safety_mode, program_running=msg.program_running,
-        speed_scaling=scaling, runtime_state=msg.runtime_state, stamp=msg.header.stamp,
+        safety_mode=msg.safety_mode,
+        program_running=msg.program_running if in_motion is None else in_motion,
+        speed_scaling=scaling,
+        runtime_state=msg.runtime_state if in_motion is None else (2 if in_motion else 1),
+        stamp=msg.header.stamp,
         seq=msg.header.seq, backend=backend, effort=eff,
     )
 
@@ -91,7 +97,8 @@ class SimArm(ArmBackend):
     def _status(self, msg: arm_pb2.ArmState) -> ArmStatus:
         with self._lock:
             self._seq += 1
-            st = replace(status_from_proto(msg, self.name, self._scaling), seq=self._seq)
+            st = replace(status_from_proto(msg, self.name, self._scaling, self._in_motion.is_set()),
+                         seq=self._seq)
             self._last = st
         return st
 
