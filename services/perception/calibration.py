@@ -242,6 +242,44 @@ def calibrate(move_to: Callable[[np.ndarray], np.ndarray],
     return CalibrationResult(X, len(A), skipped, st, sr, method)
 
 
+def synthetic_experiment(n_views: int = 15, methods: Sequence[str] = ("park",), seed: int = 0,
+                         pixel_noise: float = 0.0, supersample: int = 3) -> list[dict]:
+    """The whole loop on exact rendered views (``synthetic.render_board``) of a board at
+    a known pose, with a known ``T_flange_camera`` (the nominal mount perturbed by
+    ~4 mm / ~1.5 deg): errors against the ground truth per method."""
+    from eyegrasp import transforms as tf
+    from eyegrasp.hands import T_FLANGE_CAMERA_DEFAULT
+    from eyegrasp.kinematics import fk
+    from services.perception.synthetic import d435_intrinsics, render_board
+
+    rng = np.random.default_rng(seed)
+    X_true = T_FLANGE_CAMERA_DEFAULT @ tf.make_T(tf.rotvec_to_R(rng.normal(0, 0.015, 3)),
+                                                 rng.normal(0, 0.003, 3))
+    board = Board(9, 6, 0.03)
+    T_bb = tf.make_T(tf.rot_z(rng.uniform(-0.5, 0.5)), [0.5, 0.1, 0.0])
+    T_target = T_bb.copy()
+    T_target[:3, 3] = T_bb[:3, :3] @ board.centre + T_bb[:3, 3]
+    q_ref = np.array([0.0, -1.6, 1.6, -1.6, -1.57, 0.0])
+    joints = observation_poses(T_target, n_views, T_FLANGE_CAMERA_DEFAULT, q_ref, 0.45,
+                               seed=seed)
+    K = d435_intrinsics()
+    images = []
+    for q in joints:
+        img = render_board(board.cols, board.rows, board.square, T_bb, fk(q) @ X_true, K,
+                           supersample).astype(float)
+        img += rng.normal(0, pixel_noise, img.shape[:2])[..., None] if pixel_noise else 0.0
+        images.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
+    out = []
+    for m in methods:
+        it = iter(images)
+        res = calibrate(lambda q: q, lambda: (next(it), K), joints, board, m)
+        dt, dr = pose_error(res.T_flange_camera, X_true)
+        out.append({"method": m, "views": res.used, "skipped": res.skipped,
+                    "pixel_noise": pixel_noise, "err_mm": dt * 1e3,
+                    "err_deg": float(np.rad2deg(dr)), "spread_mm": res.spread_m * 1e3})
+    return out
+
+
 # --- writing the result into the cell config ---------------------------------------
 def write_flange_camera(config_path: str | Path, T: np.ndarray) -> None:
     """Set ``T_flange_camera`` in ``[services.perception.options]`` of a TOML cell
@@ -289,7 +327,19 @@ def calibrate_cli(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--method", choices=sorted(METHODS), default="park")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--write", action="store_true", help="write the result into --config")
+    p.add_argument("--synthetic", action="store_true",
+                   help="no arm or camera: the whole loop on rendered views with a known "
+                        "ground truth; prints the error of every method")
+    p.add_argument("--pixel-noise", type=float, default=0.0,
+                   help="--synthetic: Gaussian image noise, grey levels")
     args = p.parse_args(argv)
+    if args.synthetic:
+        rows = synthetic_experiment(args.poses, sorted(METHODS), args.seed, args.pixel_noise)
+        for r in rows:
+            print(f"{r['method']:<11} views {r['views']:>2} (skipped {r['skipped']})  "
+                  f"error {r['err_mm']:.3f} mm  {r['err_deg']:.4f} deg  "
+                  f"spread {r['spread_mm']:.3f} mm")
+        return 0
     from eyegrasp import convert
     from eyegrasp.config import load_config
     from eyegrasp.service import channel
