@@ -203,6 +203,7 @@ class GripperBackend(abc.ABC):
         self._connected = False
         self._seq = 0
         self._latest: GripperState | None = None
+        self._in_motion = False
 
     # -- public API ---------------------------------------------------------------
     @property
@@ -242,7 +243,11 @@ class GripperBackend(abc.ABC):
     def command(self, cmd: Command, timeout: float | None = None) -> GripperState:
         with self.lock:
             self._require_connected()
-            return self._stamp(self._execute(cmd, timeout))
+            self._in_motion = True
+            try:
+                return self._stamp(self._execute(cmd, timeout))
+            finally:
+                self._in_motion = False
 
     def state(self) -> GripperState:
         with self.lock:
@@ -252,15 +257,10 @@ class GripperBackend(abc.ABC):
     def peek(self) -> GripperState:
         """A fresh state when the link is free; during a motion, the last state the
         driver observed while polling (so a state stream shows the hand moving)."""
-        if self.lock.acquire(blocking=False):
-            try:
-                return self.state()
-            finally:
-                self.lock.release()
         latest = self._latest
-        if latest is not None:
+        if self._in_motion and latest is not None:
             return latest
-        return self.state()  # nothing observed yet: wait for the link
+        return self.state()
 
     def close_connection(self) -> None:
         with self.lock:

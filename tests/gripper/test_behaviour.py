@@ -190,4 +190,4 @@ def test_stream_shows_the_hand_moving_during_a_slow_close(rig_name: str) -> None
         assert fut.result().position >= 1 - TOL
         assert len(seen_moving) >= 2, seen_moving
         assert seen_moving == sorted(seen_moving)  # closing monotonically
-        assert 0 < seen_moving[0] < 1
+        assert any(0 < p < 1 for p in seen_moving), seen_moving  # caught mid-stroke

@@ -170,7 +170,7 @@ def test_urcap_refused_connection_is_unavailable() -> None:
 def test_robotiq_deadline(robotiq) -> None:
     from eyegrasp.errors import DeadlineExceeded
 
-    dev, b = robotiq
+    _, b = robotiq
     b.connect()
     with pytest.raises(DeadlineExceeded, match="not done within"):
         b.close(speed=0.01, timeout=0.03)
