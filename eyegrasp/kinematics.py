@@ -33,6 +33,8 @@ solutions.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from eyegrasp.errors import InvalidArgument
@@ -119,7 +121,8 @@ def _as_T(T: object, name: str) -> np.ndarray:
         raise InvalidArgument(f"{name} must be finite")
     R = arr[..., :3, :3]
     ortho = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-1, -2))
-    if np.any(ortho > 1e-6) or np.any(np.linalg.det(R) < 0):
+    det = np.einsum("...i,...i->...", np.cross(R[..., :, 0], R[..., :, 1]), R[..., :, 2])
+    if np.any(ortho > 1e-6) or np.any(det < 0):
         raise InvalidArgument(
             f"{name} rotation must be orthonormal with det +1 (max |R^T R - I| = {ortho.max():.3g})"
         )
@@ -170,10 +173,39 @@ def _dh(theta: np.ndarray, i: int) -> np.ndarray:
     return A
 
 
+_CA = [float(np.cos(a)) for a in DH_ALPHA]
+_SA = [float(np.sin(a)) for a in DH_ALPHA]
+_DA = [float(x) for x in DH_A]
+_DD = [float(x) for x in DH_D]
+
+
+def _chain_single(q: np.ndarray) -> list[np.ndarray]:
+    """T_base_i for i = 1..6 of one configuration (scalar math: ~10x faster than the
+    batched path for a single q)."""
+    out = []
+    T = None
+    for i in range(6):
+        ct, st = math.cos(q[i]), math.sin(q[i])
+        ca, sa, a, d = _CA[i], _SA[i], _DA[i], _DD[i]
+        A = np.array(
+            [
+                [ct, -st * ca, st * sa, a * ct],
+                [st, ct * ca, -ct * sa, a * st],
+                [0.0, sa, ca, d],
+                [0.0, 0.0, 0.0, 1.0],
+            ]
+        )
+        T = A if T is None else T @ A
+        out.append(T)
+    return out
+
+
 def fk_all(q: object) -> np.ndarray:
     """Frames of every link: ``(..., 7, 4, 4)`` with ``[0] = I`` (base) and ``[i] =
     T_base_i = A_1 ... A_i`` (``[6]`` is the flange). Used for capsule collision."""
     qa = _as_q(q)
+    if qa.ndim == 1:
+        return np.stack([np.eye(4), *_chain_single(qa)])
     frames = np.zeros((*qa.shape[:-1], 7, 4, 4))
     T = np.broadcast_to(np.eye(4), (*qa.shape[:-1], 4, 4)).copy()
     frames[..., 0, :, :] = T
@@ -187,9 +219,12 @@ def fk(q: object, T_flange_tool: object = None) -> np.ndarray:
     """Forward kinematics: ``T_base_flange`` (4x4), or ``T_base_tool`` when
     ``T_flange_tool`` is given. ``q`` may be a batch ``(..., 6)`` -> ``(..., 4, 4)``."""
     qa = _as_q(q)
-    T = np.broadcast_to(np.eye(4), (*qa.shape[:-1], 4, 4)).copy()
-    for i in range(6):
-        T = T @ _dh(qa[..., i], i)
+    if qa.ndim == 1:
+        T = _chain_single(qa)[-1]
+    else:
+        T = np.broadcast_to(np.eye(4), (*qa.shape[:-1], 4, 4)).copy()
+        for i in range(6):
+            T = T @ _dh(qa[..., i], i)
     if T_flange_tool is not None:
         T = T @ _as_T(T_flange_tool, "T_flange_tool")
     return T
