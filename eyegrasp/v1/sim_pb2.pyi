@@ -185,7 +185,7 @@ class PlanGraspRequest(_message.Message):
     def __init__(self, object: _Optional[str] = ..., hand: _Optional[_Union[_common_pb2.GripperKind, str]] = ...) -> None: ...
 
 class GraspPlan(_message.Message):
-    __slots__ = ("pregrasp", "grasp", "lift", "grasp_tcp", "strategy", "close_force", "place_above", "place", "pregrasp_tcp", "lift_tcp", "object", "object_class")
+    __slots__ = ("pregrasp", "grasp", "lift", "grasp_tcp", "strategy", "close_force", "place_above", "place", "pregrasp_tcp", "lift_tcp", "object", "object_class", "grip_by_opening")
     PREGRASP_FIELD_NUMBER: _ClassVar[int]
     GRASP_FIELD_NUMBER: _ClassVar[int]
     LIFT_FIELD_NUMBER: _ClassVar[int]
@@ -198,6 +198,7 @@ class GraspPlan(_message.Message):
     LIFT_TCP_FIELD_NUMBER: _ClassVar[int]
     OBJECT_FIELD_NUMBER: _ClassVar[int]
     OBJECT_CLASS_FIELD_NUMBER: _ClassVar[int]
+    GRIP_BY_OPENING_FIELD_NUMBER: _ClassVar[int]
     pregrasp: _common_pb2.JointState
     grasp: _common_pb2.JointState
     lift: _common_pb2.JointState
@@ -210,7 +211,8 @@ class GraspPlan(_message.Message):
     lift_tcp: _common_pb2.Pose
     object: str
     object_class: _common_pb2.ObjectClass
-    def __init__(self, pregrasp: _Optional[_Union[_common_pb2.JointState, _Mapping]] = ..., grasp: _Optional[_Union[_common_pb2.JointState, _Mapping]] = ..., lift: _Optional[_Union[_common_pb2.JointState, _Mapping]] = ..., grasp_tcp: _Optional[_Union[_common_pb2.Pose, _Mapping]] = ..., strategy: _Optional[str] = ..., close_force: _Optional[float] = ..., place_above: _Optional[_Union[_common_pb2.JointState, _Mapping]] = ..., place: _Optional[_Union[_common_pb2.JointState, _Mapping]] = ..., pregrasp_tcp: _Optional[_Union[_common_pb2.Pose, _Mapping]] = ..., lift_tcp: _Optional[_Union[_common_pb2.Pose, _Mapping]] = ..., object: _Optional[str] = ..., object_class: _Optional[_Union[_common_pb2.ObjectClass, str]] = ...) -> None: ...
+    grip_by_opening: bool
+    def __init__(self, pregrasp: _Optional[_Union[_common_pb2.JointState, _Mapping]] = ..., grasp: _Optional[_Union[_common_pb2.JointState, _Mapping]] = ..., lift: _Optional[_Union[_common_pb2.JointState, _Mapping]] = ..., grasp_tcp: _Optional[_Union[_common_pb2.Pose, _Mapping]] = ..., strategy: _Optional[str] = ..., close_force: _Optional[float] = ..., place_above: _Optional[_Union[_common_pb2.JointState, _Mapping]] = ..., place: _Optional[_Union[_common_pb2.JointState, _Mapping]] = ..., pregrasp_tcp: _Optional[_Union[_common_pb2.Pose, _Mapping]] = ..., lift_tcp: _Optional[_Union[_common_pb2.Pose, _Mapping]] = ..., object: _Optional[str] = ..., object_class: _Optional[_Union[_common_pb2.ObjectClass, str]] = ..., grip_by_opening: _Optional[bool] = ...) -> None: ...
 
 class SimStepRequest(_message.Message):
     __slots__ = ("duration",)

@@ -50,21 +50,21 @@ def pick_and_place(world, plan) -> dict:
     """Execute an oracle plan in ``world``; returns the gripper state after the lift and
     the stage that failed ("" when every motion reached its target)."""
     failed = ""
-    r = world.movej(plan.pregrasp_q)
+    r = world.movej(plan.pregrasp_q, speed=1.4, acceleration=2.0)
     if not r.reached:
         failed = failed or "pregrasp"
-    r = world.movel(plan.T_grasp, speed=0.10)
+    r = world.movel(plan.T_grasp, speed=0.15)
     if not r.reached:
         failed = failed or "approach"
     grip, release = ("open", "close") if plan.grip_by_opening else ("close", "open")
     world.gripper(grip, force=plan.close_force)
-    world.movel(plan.T_lift, speed=0.20)
+    world.movel(plan.T_lift, speed=0.25)
     held = world.gripper_state().holding
-    world.movej(plan.place_above_q, speed=0.8, acceleration=1.0)
-    world.movel(plan.T_place, speed=0.10)
+    world.movej(plan.place_above_q, speed=1.05, acceleration=1.2)
+    world.movel(plan.T_place, speed=0.15)
     world.gripper(release, speed=0.5)
-    world.movel(plan.T_place_above, speed=0.20)
-    world.step(0.5)
+    world.movel(plan.T_place_above, speed=0.25)
+    world.step(0.4)
     return {"holding_after_lift": held, "failed_stage": failed}
 
 

@@ -142,18 +142,24 @@ def _sock_ball() -> ObjectModel:
 
 
 def _doll() -> ObjectModel:
+    """A small sitting doll (about 11 cm): torso, head, arms, and legs stretched forward
+    on the table so that it sits stably."""
     skin = (0.95, 0.8, 0.7, 1.0)
     dress = (0.9, 0.3, 0.5, 1.0)
+    legs = _quat_axis_angle((0, 1, 0), math.pi / 2)  # capsules along x
     geoms = (
-        Geom("ellipsoid", (0.028, 0.022, 0.032), (0.0, 0.0, 0.032), rgba=dress),  # body
-        Geom("sphere", (0.022,), (0.0, 0.0, 0.084), rgba=skin),  # head
-        Geom("capsule", (0.008, 0.018), (0.0, 0.031, 0.040), _quat_axis_angle((1, 0, 0), 0.5),
+        Geom("box", (0.020, 0.022, 0.006), (0.0, 0.0, 0.006), rgba=dress),  # hips, flat seat
+        Geom("ellipsoid", (0.024, 0.026, 0.032), (0.0, 0.0, 0.040), rgba=dress),  # torso
+        Geom("sphere", (0.022,), (0.0, 0.0, 0.092), rgba=skin),  # head
+        Geom("capsule", (0.008, 0.018), (0.0, 0.031, 0.048), _quat_axis_angle((1, 0, 0), 0.5),
              rgba=skin),  # arms
-        Geom("capsule", (0.008, 0.018), (0.0, -0.031, 0.040), _quat_axis_angle((1, 0, 0), -0.5),
+        Geom("capsule", (0.008, 0.018), (0.0, -0.031, 0.048), _quat_axis_angle((1, 0, 0), -0.5),
              rgba=skin),
+        Geom("capsule", (0.009, 0.022), (0.030, 0.012, 0.009), legs, rgba=skin),  # legs
+        Geom("capsule", (0.009, 0.022), (0.030, -0.012, 0.009), legs, rgba=skin),
     )
-    return ObjectModel("doll", common_pb2.OBJECT_CLASS_BALL, 0.07, geoms, (0.056, 0.080, 0.106),
-                       radius=0.026, height=0.106)
+    return ObjectModel("doll", common_pb2.OBJECT_CLASS_BALL, 0.07, geoms, (0.085, 0.080, 0.114),
+                       radius=0.026, height=0.114)
 
 
 def _qmul(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float, float]:
@@ -273,8 +279,9 @@ def load_mesh_object(path: str, scale: float, mass: float, object_class: int,
         import coacd
 
         coacd.set_log_level("error")
+        # a moderate search budget: seconds, not minutes, for household objects
         parts = coacd.run_coacd(coacd.Mesh(v, f), threshold=threshold, max_convex_hull=max_hulls,
-                                seed=0)
+                                seed=0, mcts_iterations=60, mcts_nodes=12, resolution=1000)
     except Exception as exc:
         raise InvalidArgument(f"convex decomposition of {path!r} failed: {exc}") from exc
     if not parts:

@@ -237,7 +237,7 @@ def plan_to_proto(p) -> sim_pb2.GraspPlan:
         place_above=convert.joints_to_proto(p.place_above_q),
         place=convert.joints_to_proto(p.place_q),
         pregrasp_tcp=convert.pose_to_proto(p.T_pregrasp), lift_tcp=convert.pose_to_proto(p.T_lift),
-        object=p.object, object_class=p.object_class)
+        object=p.object, object_class=p.object_class, grip_by_opening=p.grip_by_opening)
 
 
 def build(ctx: ServiceContext) -> Bundle:

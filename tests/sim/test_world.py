@@ -287,3 +287,43 @@ def test_gripper_reports_holding_only_on_an_object(world):
     world.reset(seed=0, object="ball", hand="five_finger")
     g = world.gripper("close")
     assert g.position > 0.98 and not g.holding
+
+
+def _write_l_block_obj(path, L=0.08, w=0.03, h=0.05):
+    """A concave L-shaped block (extruded L polygon) as an OBJ file."""
+    poly = [(0, 0), (L, 0), (L, w), (w, w), (w, L), (0, L)]
+    v = [(x, y, 0.0) for x, y in poly] + [(x, y, h) for x, y in poly]
+    n = len(poly)
+    f = []
+    for k in range(n):
+        i, j = k + 1, (k + 1) % n + 1
+        f += [(i, j, j + n), (i, j + n, i + n)]  # sides
+    # caps: the L splits into two convex quads (0,1,2,3) and (0,3,4,5)
+    for a, b, c in ((1, 3, 2), (1, 4, 3), (1, 5, 4), (1, 6, 5)):
+        f += [(a, b, c), (a + n, c + n, b + n)]
+    path.write_text("".join(f"v {a} {b} {c}\n" for a, b, c in v)
+                    + "".join(f"f {a} {b} {c}\n" for a, b, c in f))
+
+
+def test_user_mesh_is_decomposed_into_convex_pieces(world, tmp_path):
+    from eyegrasp.v1 import common_pb2
+
+    p = tmp_path / "block.obj"
+    _write_l_block_obj(p)
+    s = world.reset(seed=0, spec=[ObjectRequest("mesh", yaw_T(-0.45, 0.05, 0.0, 0.3),
+                                                mesh_path=str(p), scale=1.0, mass=0.12,
+                                                object_class=common_pb2.OBJECT_CLASS_OTHER)])
+    o = s.objects[0]
+    assert o.catalogue == "mesh:block.obj" and o.object_class == common_pb2.OBJECT_CLASS_OTHER
+    np.testing.assert_allclose(o.size, [0.08, 0.08, 0.05], atol=2e-3)
+    pieces = world.object_model("target").geoms
+    assert len(pieces) >= 2  # an L is not one hull
+    world.step(0.5)
+    T = world.object_states()[0].T_base_object
+    assert abs(T[2, 3]) < 0.003 and T[2, 2] > 0.99  # rests flat on the table
+    body = world._obj_body["target"]
+    assert world.model.body_mass[body] == pytest.approx(0.12, rel=1e-4)
+    # the scaled mesh keeps its proportions
+    s2 = world.reset(seed=0, spec=[ObjectRequest("mesh", mesh_path=str(p), scale=1.5, mass=0.12,
+                                                 object_class=common_pb2.OBJECT_CLASS_OTHER)])
+    np.testing.assert_allclose(s2.objects[0].size, [0.12, 0.12, 0.075], atol=3e-3)
