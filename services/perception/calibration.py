@@ -83,7 +83,7 @@ def detect_board(rgb: np.ndarray, board: Board, K: Intrinsics) -> np.ndarray | N
     s = board.square
 
     def solve(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        ok, rvec, tvec = cv2.solvePnP(obj, c, K.K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
+        _ok, rvec, tvec = cv2.solvePnP(obj, c, K.K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
         rvec, tvec = cv2.solvePnPRefineLM(obj, c, K.K, dist, rvec, tvec)
         return rvec, tvec
 
@@ -104,7 +104,7 @@ def detect_board(rgb: np.ndarray, board: Board, K: Intrinsics) -> np.ndarray | N
         uv, _ = cv2.projectPoints(probe, rvec, tvec, K.K, dist)
         vals = []
         for u, v in uv.reshape(-1, 2):
-            ui, vi = int(round(u)), int(round(v))
+            ui, vi = round(u), round(v)
             inside = 0 <= vi < gray.shape[0] and 0 <= ui < gray.shape[1]
             vals.append(float(gray[vi, ui]) if inside else np.nan)
         if np.isfinite(vals).all() and vals[1] - vals[0] > 40:
@@ -272,7 +272,7 @@ def synthetic_experiment(n_views: int = 15, methods: Sequence[str] = ("park",), 
     out = []
     for m in methods:
         it = iter(images)
-        res = calibrate(lambda q: q, lambda: (next(it), K), joints, board, m)
+        res = calibrate(lambda q: q, lambda it=it: (next(it), K), joints, board, m)
         dt, dr = pose_error(res.T_flange_camera, X_true)
         out.append({"method": m, "views": res.used, "skipped": res.skipped,
                     "pixel_noise": pixel_noise, "err_mm": dt * 1e3,

@@ -9,7 +9,6 @@ format (docs/perception.md). ``eyegrasp calibrate`` runs the hand-eye calibratio
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -102,4 +101,4 @@ def calibrate_main(argv: Sequence[str] | None = None) -> int:
     return calibrate_cli(argv)
 
 
-__all__ = ["arm_joints_fn", "calibrate_main", "dataclasses", "record_main"]
+__all__ = ["arm_joints_fn", "calibrate_main", "record_main"]

@@ -119,7 +119,7 @@ class Perception:
             for pub in self.publishers:
                 try:
                     pub(objects)
-                except Exception:  # noqa: BLE001 - a stream failure must not fail Capture
+                except Exception:  # a stream failure must not fail Capture
                     log.exception("publishing clouds failed")
         return CaptureResult(frame, objects, skipped, t1 - t0, t2 - t1)
 

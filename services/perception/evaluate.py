@@ -131,7 +131,7 @@ def evaluate(sim_address: str, scenes: int, detectors: list[str], depth_noise: b
                 cloud_n += 1
                 try:
                     res = object_cloud(frame, t.box, params_k, seed)
-                except Exception as e:  # noqa: BLE001 - counted as a failure with its reason
+                except Exception as e:  # counted as a failure with its reason
                     key = str(e).split(":")[0]
                     fail_reasons[key] = fail_reasons.get(key, 0) + 1
                     continue
@@ -144,7 +144,7 @@ def evaluate(sim_address: str, scenes: int, detectors: list[str], depth_noise: b
 
                         rm = object_cloud(frame, t.box, _r(params_k, use_mask=True), seed, t.mask)
                         purities_mask.append(purity(rm.xyz, objs[t.name]))
-                    except Exception:  # noqa: BLE001, S110 - box result already counted
+                    except Exception:  # box result already counted
                         pass
             for name, det in dets_by_name.items():
                 t0 = time.perf_counter()

@@ -39,7 +39,7 @@ def pointcloud2_cdr(xyz: np.ndarray, frame_id: str = "base", stamp: float = 0.0)
     T = ts.types
     pts = np.ascontiguousarray(np.asarray(xyz, dtype="<f4"))
     sec = int(np.floor(stamp))
-    nsec = int(round((stamp - sec) * 1e9))
+    nsec = round((stamp - sec) * 1e9)
     if nsec >= 1_000_000_000:
         sec, nsec = sec + 1, nsec - 1_000_000_000
     Field = T["sensor_msgs/msg/PointField"]
@@ -122,7 +122,7 @@ class ZenohCloudPublisher:
             else:
                 assert self.lookup is not None
                 payload = object_cloud_to_proto(self.lookup(cid)).SerializeToString()
-        except Exception as e:  # noqa: BLE001 - answer with an error reply
+        except Exception as e:  # answer with an error reply
             query.reply_err(f"{e}")
             return
         if payload is None:
@@ -135,5 +135,5 @@ class ZenohCloudPublisher:
             if ent is not None:
                 try:
                     ent.undeclare()
-                except Exception:  # noqa: BLE001 - session may already be closed
+                except Exception:  # session may already be closed
                     pass

@@ -4,12 +4,10 @@ tested over the wire without MuJoCo."""
 
 from __future__ import annotations
 
-import numpy as np
-
 from eyegrasp import convert
 from eyegrasp.errors import InvalidArgument
 from eyegrasp.service import Bundle, create_server, service_name
-from eyegrasp.v1 import common_pb2, sim_pb2, sim_pb2_grpc
+from eyegrasp.v1 import sim_pb2, sim_pb2_grpc
 from services.perception.frame_proto import CLASS_TO_PROTO, frame_to_proto
 from services.perception.synthetic import tabletop_scene
 
@@ -47,5 +45,3 @@ def serve_fake_sim(seed: int = 0, n_objects: int = 2, port: int = 0):  # type: i
     health.set_serving(True)
     return sim, server, port, health
 
-
-__all__ = ["FakeSim", "common_pb2", "np", "serve_fake_sim"]

@@ -51,7 +51,7 @@ def test_fit_sphere_exact() -> None:
 
 @pytest.mark.parametrize("seed", range(3))
 def test_geometric_detector_finds_classes_and_boxes(seed: int) -> None:
-    frame, shapes = tabletop_scene(seed, 2)
+    frame, _shapes = tabletop_scene(seed, 2)
     truth = GroundTruthDetector().detect(frame)
     frame.segmentation = None  # the geometric detector must not need it
     dets = GeometricDetector().detect(frame)
@@ -65,7 +65,7 @@ def test_geometric_detector_finds_classes_and_boxes(seed: int) -> None:
 def test_geometric_detector_with_depth_noise() -> None:
     """D435-like noise (RMS ~ Z^2 * 0.08 / (f * 0.05)) does not change the classes."""
     rng = np.random.default_rng(1)
-    frame, shapes = tabletop_scene(3, 2)
+    frame, _shapes = tabletop_scene(3, 2)
     truth = GroundTruthDetector().detect(frame)
     z = frame.depth
     sigma = z**2 * 0.08 / (frame.intrinsics.fx * 0.05)

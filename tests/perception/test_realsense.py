@@ -62,7 +62,7 @@ def _fake_rs(depth_units: np.ndarray, rgb: np.ndarray, fmt: str = "rgb8") -> typ
         def get_color_frame(self) -> VF:
             return VF(rgb)
 
-    class config:  # noqa: N801 - mirrors pyrealsense2
+    class config:  # mirrors pyrealsense2
         def enable_stream(self, *a) -> None:  # type: ignore[no-untyped-def]
             rs.calls.append(("enable_stream", a))  # type: ignore[attr-defined]
 
@@ -80,7 +80,7 @@ def _fake_rs(depth_units: np.ndarray, rgb: np.ndarray, fmt: str = "rgb8") -> typ
         def as_playback(self):  # type: ignore[no-untyped-def]
             return types.SimpleNamespace(set_real_time=lambda v: rs.calls.append(("rt", v)))  # type: ignore[attr-defined]
 
-    class pipeline:  # noqa: N801
+    class pipeline:
         def start(self, cfg):  # type: ignore[no-untyped-def]
             return types.SimpleNamespace(get_device=Device)
 
@@ -90,7 +90,7 @@ def _fake_rs(depth_units: np.ndarray, rgb: np.ndarray, fmt: str = "rgb8") -> typ
         def stop(self) -> None:
             rs.calls.append(("stop",))  # type: ignore[attr-defined]
 
-    class align:  # noqa: N801
+    class align:
         def __init__(self, to: str) -> None:
             rs.calls.append(("align", to))  # type: ignore[attr-defined]
 

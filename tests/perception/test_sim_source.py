@@ -51,7 +51,7 @@ def test_sim_source_clouds_match_the_shapes() -> None:
 
 
 def _dist(shape, P):  # type: ignore[no-untyped-def]
-    from services.perception.synthetic import Bowl, Cylinder, Sphere
+    from services.perception.synthetic import Bowl, Sphere
 
     if isinstance(shape, Sphere | Bowl):
         return np.abs(np.linalg.norm(P - np.array(shape.centre), axis=1) - shape.radius)
@@ -62,7 +62,7 @@ def _dist(shape, P):  # type: ignore[no-untyped-def]
 
 
 def test_unknown_camera_is_invalid_argument() -> None:
-    sim, sim_server, port, _ = serve_fake_sim()
+    _sim, sim_server, port, _ = serve_fake_sim()
     served = Served(cell_config({"camera": "ceiling"}, backend="sim", zenoh=False,
                                 sim_address=f"127.0.0.1:{port}"))
     try:
@@ -76,7 +76,7 @@ def test_unknown_camera_is_invalid_argument() -> None:
 
 
 def test_sim_down_gives_unavailable_and_not_serving() -> None:
-    sim, sim_server, port, _ = serve_fake_sim()
+    _sim, sim_server, port, _ = serve_fake_sim()
     served = Served(cell_config({"timeout_s": 2.0}, backend="sim", zenoh=False,
                                 sim_address=f"127.0.0.1:{port}"))
     try:
