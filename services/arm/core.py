@@ -17,7 +17,9 @@ import math
 import threading
 import time
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -245,7 +247,7 @@ class Arm:
         if reasons:
             raise InvalidArgument(f"{what} rejected, nothing moved: " + "; ".join(reasons))
 
-    def _run(self, fn, cmd):  # type: ignore[no-untyped-def]
+    def _run(self, fn: Callable[[Any], MotionOutcome], cmd: Any) -> MotionOutcome:
         if not self._motion.acquire(blocking=False):
             raise FailedPrecondition("another motion is in progress: wait for it or call Stop")
         try:

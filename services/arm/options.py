@@ -78,8 +78,8 @@ class ArmOptions:
             raise ValueError("initial_q must be finite")
         object.__setattr__(self, "_limits", SafetyLimits(
             table_z=self.table_z, tcp_margin=self.tcp_margin, link_margin=self.link_margin,
-            self_margin=self.self_margin, workspace_min=tuple(self.workspace_min),
-            workspace_max=tuple(self.workspace_max), joint_margin=self.joint_margin,
+            self_margin=self.self_margin, workspace_min=self.workspace_min,
+            workspace_max=self.workspace_max, joint_margin=self.joint_margin,
             max_joint_speed=self.max_joint_speed,
             max_joint_acceleration=self.max_joint_acceleration,
             max_tool_speed=self.max_tool_speed, max_tool_acceleration=self.max_tool_acceleration,

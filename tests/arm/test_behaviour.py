@@ -312,3 +312,38 @@ def test_stream_state_rate_and_decimation(rig: Rig) -> None:
     with pytest.raises(grpc.RpcError) as ei:
         list(rig.stub.StreamState(arm_pb2.StreamArmStateRequest(rate_hz=-1.0), timeout=5))
     assert ei.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+
+
+def test_controller_lost_mid_motion_is_unavailable(rig: Rig) -> None:
+    t, out = _start_long_move(rig)
+    rig.disconnect()
+    t.join(15)
+    err = out.get("error")
+    assert isinstance(err, grpc.RpcError) and err.code() == grpc.StatusCode.UNAVAILABLE, out
+    assert wait_health(rig, serving=False)
+    rig.reconnect()
+    assert wait_health(rig, serving=True)
+    st = rig.state()
+    assert not st.program_running
+    assert movej(rig, HOME).reached  # usable again from wherever it halted
+
+
+def test_slow_arm_misses_the_deadline_and_is_stopped() -> None:
+    """Fault injection (fake): the arm moves 4x slower than commanded."""
+    r = MAKERS["fake"](ArmOptions(tool="two_finger", time_scale=TIME_SCALE))
+    try:
+        q = _target(1.0)
+        fast = movej(r, q)
+        movej(r, HOME)
+        r.backend.slow_motion(4.0)  # type: ignore[attr-defined]
+        slow = movej(r, q)
+        assert slow.reached and slow.duration == pytest.approx(4 * fast.duration, rel=1e-6)
+        movej(r, HOME)
+        wall = fast.duration / TIME_SCALE
+        with pytest.raises(grpc.RpcError) as ei:
+            movej(r, q, timeout=2 * wall)  # enough for the commanded speed, not the slow arm
+        assert ei.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
+        final = wait_until(r.stub, lambda s: not s.program_running)
+        assert abs(final.joints.position[0] - q[0]) > 0.05
+    finally:
+        r.close()

@@ -281,7 +281,8 @@ class URArm(ArmBackend):
             smp = self._sample
             fresh = time.monotonic() - self._last_rx < self.stale_after
         if not self._connected or smp is None or not fresh:
-            self._lost("no RTDE data") if self._connected and not fresh else None
+            if self._connected and not fresh:
+                self._lost(f"no RTDE data for {self.stale_after} s")
             raise Unavailable(
                 f"UR controller at {self.options.ur_host} is not connected (no RTDE data)")
         return smp
