@@ -33,7 +33,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=1)
 
 
-def frames(scenes: int, seed0: int = 0) -> list[tuple[str, Any, tuple[float, ...]]]:
+def frames(scenes: int, seed0: int = 0) -> list[tuple[str, Any, Any]]:
     from services.perception.detectors.ground_truth import GroundTruthDetector
     from services.perception.synthetic import tabletop_scene
 
@@ -51,7 +51,7 @@ def frames(scenes: int, seed0: int = 0) -> list[tuple[str, Any, tuple[float, ...
     return out
 
 
-def open3d_baseline(frame: Any, box: tuple[float, ...], n: int, rng: np.random.Generator,
+def open3d_baseline(frame: Any, box: Any, n: int, rng: np.random.Generator,
                     margin: int = 8) -> np.ndarray:
     import open3d as o3d
 

@@ -81,7 +81,7 @@ def _zenoh_rx(endpoint: str, key: str, n: int, shm: bool, decode: bool, conn: An
     from eyegrasp.v1 import perception_pb2
 
     done = threading.Event()
-    state = {"count": 0, "last": 0.0, "lat": []}
+    state: dict[str, Any] = {"count": 0, "last": 0.0, "lat": []}
 
     def on_sample(sample: Any) -> None:
         b = sample.payload.to_bytes()

@@ -23,6 +23,7 @@ import tomllib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -243,7 +244,8 @@ def calibrate(move_to: Callable[[np.ndarray], np.ndarray],
 
 
 def synthetic_experiment(n_views: int = 15, methods: Sequence[str] = ("park",), seed: int = 0,
-                         pixel_noise: float = 0.0, supersample: int = 3) -> list[dict]:
+                         pixel_noise: float = 0.0, supersample: int = 3
+                         ) -> list[dict[str, Any]]:
     """The whole loop on exact rendered views (``synthetic.render_board``) of a board at
     a known pose, with a known ``T_flange_camera`` (the nominal mount perturbed by
     ~4 mm / ~1.5 deg): errors against the ground truth per method."""
@@ -272,7 +274,11 @@ def synthetic_experiment(n_views: int = 15, methods: Sequence[str] = ("park",), 
     out = []
     for m in methods:
         it = iter(images)
-        res = calibrate(lambda q: q, lambda it=it: (next(it), K), joints, board, m)
+
+        def grab(it: Any = it) -> tuple[np.ndarray, Intrinsics]:
+            return next(it), K
+
+        res = calibrate(lambda q: q, grab, joints, board, m)
         dt, dr = pose_error(res.T_flange_camera, X_true)
         out.append({"method": m, "views": res.used, "skipped": res.skipped,
                     "pixel_noise": pixel_noise, "err_mm": dt * 1e3,
@@ -334,8 +340,8 @@ def calibrate_cli(argv: Sequence[str] | None = None) -> int:
                    help="--synthetic: Gaussian image noise, grey levels")
     args = p.parse_args(argv)
     if args.synthetic:
-        rows = synthetic_experiment(args.poses, sorted(METHODS), args.seed, args.pixel_noise)
-        for r in rows:
+        results = synthetic_experiment(args.poses, sorted(METHODS), args.seed, args.pixel_noise)
+        for r in results:
             print(f"{r['method']:<11} views {r['views']:>2} (skipped {r['skipped']})  "
                   f"error {r['err_mm']:.3f} mm  {r['err_deg']:.4f} deg  "
                   f"spread {r['spread_mm']:.3f} mm")

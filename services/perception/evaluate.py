@@ -95,11 +95,13 @@ def evaluate(sim_address: str, scenes: int, detectors: list[str], depth_noise: b
 
             dets_by_name[name] = OnnxYoloDetector(onnx_model)
     params = PerceptionOptions().cloud_params()
-    stats = {n: {"tp": 0, "tp_cls": 0, "dets": 0, "iou": [], "time": [],
+    stats: dict[str, dict[str, Any]] = {n: {"tp": 0, "tp_cls": 0, "dets": 0, "iou": [], "time": [],
                  "per_class": {}} for n in dets_by_name}
     n_truth = 0
     per_class_truth: dict[str, int] = {}
-    cloud_ok, cloud_n, purities, fail_reasons = 0, 0, [], {}
+    cloud_ok, cloud_n = 0, 0
+    purities: list[float] = []
+    fail_reasons: dict[str, int] = {}
     purities_mask: list[float] = []
     purity_by_cat: dict[str, list[float]] = {}
     stamp = time.strftime("%Y%m%d-%H%M%S")

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -68,12 +69,11 @@ class Intrinsics:
         missing = [k for k in need if k not in d]
         if missing:
             raise InvalidArgument(f"intrinsics lack {missing} (need {list(need)})")
-        dist = d.get("distortion", ()) or ()
+        dist: Any = d.get("distortion", ()) or ()
+        v: Any = d
         try:
-            return cls(int(d["width"]), int(d["height"]),  # type: ignore[call-overload]
-                       float(d["fx"]), float(d["fy"]),  # type: ignore[arg-type]
-                       float(d["cx"]), float(d["cy"]),  # type: ignore[arg-type]
-                       tuple(float(x) for x in dist))  # type: ignore[union-attr]
+            return cls(int(v["width"]), int(v["height"]), float(v["fx"]), float(v["fy"]),
+                       float(v["cx"]), float(v["cy"]), tuple(float(x) for x in dist))
         except (TypeError, ValueError) as e:
             raise InvalidArgument(f"intrinsics have a non-numeric value: {e}") from e
 

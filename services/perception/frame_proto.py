@@ -19,7 +19,7 @@ CLASS_TO_PROTO = {
     "ball": common_pb2.OBJECT_CLASS_BALL,
     "other": common_pb2.OBJECT_CLASS_OTHER,
 }
-PROTO_TO_CLASS = {v: k for k, v in CLASS_TO_PROTO.items()}
+PROTO_TO_CLASS: dict[int, str] = {int(v): k for k, v in CLASS_TO_PROTO.items()}
 
 
 def class_from_proto(value: int) -> str | None:

@@ -75,7 +75,7 @@ class SimSource:
         lo[2] = max(lo[2], s.table_height + self.table_clearance)
         if np.any(lo >= hi):
             return None
-        return ChopBox(tuple(lo.tolist()), tuple(hi.tolist()))  # type: ignore[arg-type]
+        return ChopBox((lo[0], lo[1], lo[2]), (hi[0], hi[1], hi[2]))
 
     def close(self) -> None:
         self.channel.close()
