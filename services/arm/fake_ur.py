@@ -306,8 +306,8 @@ class FakeURController:
             if f == "stopl":
                 dec = dec / 0.1  # m/s^2 of the tool ~ rad/s^2 at a 0.1 m lever
             self.model.stop(dec)
-            while self.model.sample().moving and not prog.cancelled.is_set():
-                self.model.wait(-1, 0.005)
+            while not self.model.wait_still(0.05) and not prog.cancelled.is_set():
+                pass
         elif f == "sleep":
             t_end = self.model.controller_time() + float(a[0])
             while self.model.controller_time() < t_end and not prog.cancelled.is_set():

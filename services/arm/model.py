@@ -156,6 +156,21 @@ class ArmModel:
                     remaining = (a.tau0 + a.profile.duration - self._tau(t)) / self._rate()
                 self._cond.wait(max(1e-4, min(remaining, deadline - t, 0.25)))
 
+    def wait_still(self, timeout: float) -> bool:
+        """Block until no motion is active (or ``timeout`` wall s); True if still."""
+        deadline = self._clock() + timeout
+        with self._cond:
+            while True:
+                t = self._clock()
+                self._update(t)
+                a = self._active
+                if a is None:
+                    return True
+                if t >= deadline:
+                    return False
+                remaining = (a.tau0 + a.profile.duration - self._tau(t)) / self._rate()
+                self._cond.wait(max(1e-4, min(remaining, deadline - t, 0.25)))
+
     def stop(self, deceleration: float) -> None:
         """Decelerate the motion in progress at ``deceleration`` (rad/s^2 of the
         leading joint, in controller time at full speed scaling)."""

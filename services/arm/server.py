@@ -237,7 +237,17 @@ def build_bundle(
     monitor = HealthMonitor(arm.backend, health, options.probe_period_s)
     monitor.check_now()
     monitor.start()
-    on_stop: list[Callable[[], None]] = [monitor.stop]
+    def stop_if_moving() -> None:
+        """At shutdown the in-flight motion calls are cancelled (and stop the arm);
+        stop once more in case a motion was started by a call that already ended."""
+        try:
+            if arm.state().moving:
+                log.info("shutting down with the arm moving: stopping it")
+                arm.abort()
+        except Exception as e:  # controller already gone: nothing to stop
+            log.info("shutdown: could not check or stop the arm: %s", e)
+
+    on_stop: list[Callable[[], None]] = [monitor.stop, stop_if_moving]
     if zenoh_session is not None and options.publish_state:
         pub = StatePublisher(arm.backend, zenoh_session, zenoh_key, options.probe_period_s)
         pub.start()

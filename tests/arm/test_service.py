@@ -113,3 +113,28 @@ def test_fuzz_arm_service_answers_cleanly() -> None:
         server.stop(0).wait(5)
         for fn in bundle.on_stop:
             fn()
+
+
+def test_shutdown_with_the_arm_moving_stops_it() -> None:
+    from .rigs import in_background, wait_until
+
+    opts = ArmOptions(tool="two_finger", time_scale=5.0)
+    be = FakeArm(opts)
+    health = Health()
+    bundle, _ = build_bundle(Arm(be, opts), health, opts)
+    server, port, health = create_server("127.0.0.1:0", bundle, health_reporter=health)
+    ch = grpc.insecure_channel(f"127.0.0.1:{port}")
+    stub = arm_pb2_grpc.ArmServiceStub(ch)
+    q = list(HOME_Q)
+    q[0] -= 3.0
+    t, out = in_background(lambda: stub.MoveJ(arm_pb2.MoveJRequest(q=q), timeout=30))
+    wait_until(stub, lambda s: s.program_running and abs(s.joints.velocity[0]) > 0.5)
+    server.stop(0).wait(5)  # what main_for does on SIGTERM (after its grace period)
+    for fn in bundle.on_stop[:-1]:  # all but backend.close
+        fn()
+    assert be.model.wait_still(5.0)
+    assert abs(be.state().q[0] - q[0]) > 1.0  # stopped, not carried on to the target
+    t.join(5)
+    assert isinstance(out.get("error"), grpc.RpcError)
+    ch.close()
+    be.close()
