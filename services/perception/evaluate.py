@@ -113,8 +113,16 @@ def evaluate(sim_address: str, scenes: int, detectors: list[str], depth_noise: b
         wr.writerow(["scene", "detector", "truth_class", "det_class", "iou", "score", "matched"])
         for k in range(scenes):
             seed = seed0 + k
-            info = sim.Reset(sim_pb2.ResetRequest(seed=seed, distractors=int(rng.integers(0, 3)),
-                                                  depth_noise=depth_noise), timeout=120)
+            nd = int(rng.integers(0, 3))
+            while True:  # the sim refuses scenes it cannot place without overlap
+                try:
+                    info = sim.Reset(sim_pb2.ResetRequest(seed=seed, distractors=nd,
+                                                          depth_noise=depth_noise), timeout=120)
+                    break
+                except grpc.RpcError as e:
+                    if e.code() != grpc.StatusCode.INVALID_ARGUMENT or nd == 0:
+                        raise
+                    nd -= 1
             sim.ArmMoveJ(arm_pb2.MoveJRequest(q=list(info.observe_joints.position)), timeout=120)
             frame = src.grab()
             params_k = params
