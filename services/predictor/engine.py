@@ -1,0 +1,176 @@
+"""The predictor core (no grpc): pick the model, run it, de-standardise, validate.
+
+``Predictor.predict(cloud, object_class, hand, kind)`` -> :class:`PredictionResult`
+with the 6 joint angles, the TCP ``T_base_tcp``, which model answered, the
+validation (:mod:`validation`) and the forward-pass wall time.
+``predict_batch`` groups requests by model and runs one batched forward per group.
+
+Joint-output models: TCP = ``FK(q) @ T_flange_tcp``. TCP-output models: joints =
+the closed-form IK solution nearest the current joints (or :data:`Q_HOME`).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from eyegrasp import kinematics
+from eyegrasp.errors import FailedPrecondition, InvalidArgument
+from eyegrasp.hands import T_FLANGE_TCP
+from services.predictor import registry
+from services.predictor.checkpoint import LoadedModel, load_network
+from services.predictor.dataset import HANDS, OBJECT_CLASSES
+from services.predictor.networks import MODEL_KINDS
+from services.predictor.standardize import vector_to_tcp
+from services.predictor.validation import ValidationConfig, ValidationResult, validate
+
+#: Elbow-up configuration over the table, used to choose among IK solutions when the
+#: request carries no current joints.
+Q_HOME = np.array([0.0, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0])
+
+
+@dataclass
+class Request:
+    cloud: np.ndarray
+    object_class: str
+    hand: str
+    kind: str | None = None  # None: the registry's preference for the hand
+    current: np.ndarray | None = None
+
+
+@dataclass
+class PredictionResult:
+    joints: np.ndarray
+    tcp: np.ndarray
+    model: LoadedModel
+    validation: ValidationResult
+    inference_time: float
+
+
+class Predictor:
+    def __init__(
+        self,
+        models: Sequence[LoadedModel],
+        preference: dict[str, list[str]] | None = None,
+        validation: ValidationConfig = ValidationConfig(),
+        output: str = "joints",
+    ) -> None:
+        self.models = list(models)
+        self.preference = preference or registry.DEFAULT_PREFERENCE
+        self.validation = validation
+        self.output = output
+        self._lock = threading.Lock()  # one forward at a time: the CPU has 2 cores
+
+    @classmethod
+    def from_registry(
+        cls,
+        path: str | Path,
+        *,
+        device: str = "cpu",
+        validation: ValidationConfig = ValidationConfig(),
+        output: str = "joints",
+    ) -> Predictor:
+        ents, prefs = registry.entries(path)
+        if not ents:
+            raise FailedPrecondition(f"the registry {path} lists no models; run `eyegrasp train --all`")
+        return cls([load_network(e.checkpoint, device) for e in ents], prefs, validation, output)
+
+    # --- selection ------------------------------------------------------------------------
+    def select(self, object_class: str, hand: str, kind: str | None = None) -> LoadedModel:
+        if object_class not in OBJECT_CLASSES:
+            raise InvalidArgument(f"object class must be one of {OBJECT_CLASSES}, got {object_class!r}")
+        if hand not in HANDS:
+            raise InvalidArgument(f"hand must be one of {HANDS}, got {hand!r}")
+        if kind is not None and kind not in MODEL_KINDS:
+            raise InvalidArgument(f"model kind must be one of {MODEL_KINDS}, got {kind!r}")
+        cands = [m for m in self.models if m.object_class == object_class and m.hand == hand]
+        order = [kind] if kind else list(self.preference.get(hand, MODEL_KINDS))
+        for k in order:
+            ms = [m for m in cands if m.kind == k]
+            if ms:
+                ms.sort(key=lambda m: (m.output != self.output, m.val_loss))
+                return ms[0]
+        have = sorted({f"{m.kind}/{m.object_class}/{m.hand}" for m in self.models})
+        raise FailedPrecondition(
+            f"no {kind or 'model'} for class {object_class!r} and hand {hand!r}; "
+            f"loaded models: {have or 'none'} (train one with `eyegrasp train`)"
+        )
+
+    # --- prediction -----------------------------------------------------------------------
+    def _finish(self, model: LoadedModel, y: np.ndarray, req: Request, dt: float) -> PredictionResult:
+        T_ft = T_FLANGE_TCP[req.hand]
+        if model.output == "joints":
+            q = y.copy()
+            tcp = kinematics.fk(q, T_ft) if np.all(np.isfinite(q)) else np.full((4, 4), np.nan)
+            val = validate(q, None, req.hand, self.validation)
+        else:
+            tcp = vector_to_tcp(y)
+            ref = Q_HOME if req.current is None else req.current
+            try:
+                q = kinematics.ik_closest(tcp, ref, T_ft)
+            except InvalidArgument as exc:  # Unreachable, or a non-finite pose
+                q = np.full(6, np.nan)
+                val = ValidationResult(False, [f"predicted TCP is not reachable: {exc}"])
+            else:
+                val = validate(q, tcp, req.hand, self.validation)
+        return PredictionResult(q, tcp, model, val, dt)
+
+    def _check_current(self, req: Request) -> None:
+        if req.current is not None:
+            c = np.asarray(req.current, dtype=np.float64)
+            if c.shape != (6,) or not np.all(np.isfinite(c)):
+                raise InvalidArgument("current joints must be 6 finite values (rad) or empty")
+
+    def predict(
+        self,
+        cloud: np.ndarray,
+        object_class: str,
+        hand: str,
+        kind: str | None = None,
+        current: np.ndarray | None = None,
+    ) -> PredictionResult:
+        return self.predict_batch([Request(cloud, object_class, hand, kind, current)])[0]
+
+    def predict_batch(self, requests: Sequence[Request]) -> list[PredictionResult]:
+        """All requests are checked before any forward runs (bad input changes nothing)."""
+        if not requests:
+            return []
+        plan: dict[int, list[int]] = {}
+        models: dict[int, LoadedModel] = {}
+        clouds: list[np.ndarray] = []
+        for i, r in enumerate(requests):
+            try:
+                m = self.select(r.object_class, r.hand, r.kind)
+                if np.ndim(r.cloud) != 2:
+                    raise InvalidArgument(f"cloud must have shape (N, 3), got {np.shape(r.cloud)}")
+                clouds.append(m.check_clouds(r.cloud)[0])
+                self._check_current(r)
+            except (InvalidArgument, FailedPrecondition) as exc:
+                if len(requests) > 1:
+                    raise type(exc)(f"request {i}: {exc}") from exc
+                raise
+            plan.setdefault(id(m), []).append(i)
+            models[id(m)] = m
+        out: list[PredictionResult | None] = [None] * len(requests)
+        for key, idx in plan.items():
+            m = models[key]
+            batch = np.stack([clouds[i] for i in idx])
+            with self._lock:
+                t0 = time.perf_counter()
+                y = m.predict(batch)
+                dt = time.perf_counter() - t0
+            for j, i in enumerate(idx):
+                out[i] = self._finish(m, y[j], requests[i], dt)
+        return [o for o in out if o is not None]
+
+    def warmup(self) -> None:
+        """One forward per model (first calls allocate; keep that out of requests)."""
+        rng = np.random.default_rng(0)
+        for m in self.models:
+            cloud = rng.normal(scale=0.03, size=(1, m.num_points, 3)) + [-0.45, -0.05, 0.05]
+            m.predict(cloud.astype(np.float32))

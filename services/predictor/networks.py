@@ -1,0 +1,379 @@
+"""The paper's networks: CNN (Figure 3), Min-PNet (Figure 5) and the OBB baseline.
+
+All three regress 6 standardised outputs (joint angles or TCP, :mod:`standardize`)
+from one object cloud, and are trained with the MSE of eq. (20).
+
+Layout. Point features are kept as ``(B, N, C)`` tensors and every shared per-point
+layer is an ``nn.Linear`` applied to the ``(B*N, C)`` view: a 1x1 1D convolution
+(PointNet's shared MLP; the paper's "1D conv") is exactly that GEMM, and a GEMM on a
+row-major ``(B*N, C) @ (C, C')`` layout is what the CPU BLAS runs fastest. A 1D
+convolution with kernel size ``ks`` over the point index (the CNN) is the same GEMM
+on the ``ks``-unfolded rows. Batch norm is optional (``point_bn`` / ``head_bn``) and
+off by default: over the ``B*N`` rows of a point layer it costs three extra passes
+over the largest activations, which on this memory-bound 2-core CPU took more time
+than the GEMMs themselves (measured: 13 vs 35 GFLOP/s per training step with and
+without it), and without it the batch can be split into micro-batches whose
+activations stay in cache with bit-for-bit the same gradient. When enabled,
+:func:`fuse_batchnorm` folds it into the preceding weights for inference (an exact
+affine identity in eval mode), so an inference forward is GEMMs + ReLU + max only.
+There is no device branching in any ``forward``.
+
+Paper defaults (documented, configurable):
+
+* CNN (Figure 3; section 3.1 "three one-dimensional convolutional layers, a pooling
+  layer and a multi-layer perceptron", activation tanh per the convolution equation):
+  ``filters=(32, 64, 128)``, ``kernel_sizes=(5, 5, 5)``, points sorted by height so
+  that neighbouring indices are neighbouring points, adaptive max pooling to
+  ``pool_bins=8`` height slices, MLP ``(256, 128)``, dropout 0.3 before the 6 outputs.
+  Figure 3's exact F / ks values are not legible in the text we have; these are ours.
+* Min-PNet (Figure 5; section 3.2: PointNet with one feature-extraction (T-Net)
+  stage instead of two, 1D convs): T-Net on the input points (3x3, initialised to the
+  identity), shared MLP ``(64, 128, 1024)`` as PointNet, global max pooling, MLP
+  ``(512, 256)``, dropout 0.3, 6 outputs. PointNet's widths are the default;
+  the shipped model may be narrower where accuracy holds (docs/predictor.md table).
+  Max pooling over points makes it permutation invariant.
+* OBB: the oriented bounding box of the cloud (PCA box, as Open3D's; see
+  :func:`obb_features`): centre (3), extents
+  sorted descending (3) and the first two box axes with a canonical sign (6) = 12
+  features, MLP ``(64, 64)`` with dropout 0.1, 6 outputs.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+MODEL_KINDS = ("cnn", "min_pnet", "obb")
+OBB_FEATURES = 12
+
+
+class Act(nn.Module):
+    """In-place activation (saves one (B*N, C) allocation and pass per layer)."""
+
+    def __init__(self, kind: str) -> None:
+        super().__init__()
+        if kind not in ("relu", "tanh", "none"):
+            raise ValueError(f"activation must be relu, tanh or none, got {kind!r}")
+        self.kind = kind
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.kind == "relu":
+            return x.relu_()
+        if self.kind == "tanh":
+            return x.tanh_()
+        return x
+
+
+class PointLinear(nn.Module):
+    """Shared per-point linear layer (+ batch norm + activation) on ``(B, N, C)``."""
+
+    def __init__(self, cin: int, cout: int, act: str = "relu", bn: bool = True) -> None:
+        super().__init__()
+        self.linear = nn.Linear(cin, cout)
+        self.bn: nn.Module = nn.BatchNorm1d(cout) if bn else nn.Identity()
+        self.act = Act(act)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        B, N, C = x.shape
+        y = self.linear(x.reshape(B * N, C))
+        return self.act(self.bn(y)).reshape(B, N, -1)
+
+
+class DenseBlock(nn.Module):
+    """Per-sample linear + batch norm + activation on ``(B, C)``."""
+
+    def __init__(self, cin: int, cout: int, act: str = "relu", bn: bool = True) -> None:
+        super().__init__()
+        self.linear = nn.Linear(cin, cout)
+        self.bn: nn.Module = nn.BatchNorm1d(cout) if bn else nn.Identity()
+        self.act = Act(act)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.act(self.bn(self.linear(x)))
+
+
+def _mlp(cin: int, widths: tuple[int, ...], act: str, bn: bool) -> tuple[nn.Sequential, int]:
+    layers = []
+    for w in widths:
+        layers.append(DenseBlock(cin, w, act, bn))
+        cin = w
+    return nn.Sequential(*layers), cin
+
+
+def _point_mlp(cin: int, widths: tuple[int, ...], act: str, bn: bool) -> tuple[nn.Sequential, int]:
+    layers = []
+    for w in widths:
+        layers.append(PointLinear(cin, w, act, bn))
+        cin = w
+    return nn.Sequential(*layers), cin
+
+
+# --- configs ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CNNConfig:
+    filters: tuple[int, ...] = (32, 64, 128)
+    kernel_sizes: tuple[int, ...] = (5, 5, 5)
+    activation: str = "tanh"
+    pool_bins: int = 8
+    mlp: tuple[int, ...] = (256, 128)
+    dropout: float = 0.3
+    sort_by_height: bool = True
+    point_bn: bool = False
+    head_bn: bool = False
+
+
+@dataclass(frozen=True)
+class MinPNetConfig:
+    widths: tuple[int, ...] = (64, 128, 1024)
+    tnet_widths: tuple[int, ...] = (64, 128, 1024)
+    tnet_mlp: tuple[int, ...] = (512, 256)
+    mlp: tuple[int, ...] = (512, 256)
+    dropout: float = 0.3
+    point_bn: bool = False
+    head_bn: bool = False
+
+
+@dataclass(frozen=True)
+class OBBConfig:
+    mlp: tuple[int, ...] = (64, 64)
+    dropout: float = 0.1
+    head_bn: bool = False
+
+
+CONFIGS = {"cnn": CNNConfig, "min_pnet": MinPNetConfig, "obb": OBBConfig}
+
+
+def make_config(kind: str, **overrides: object) -> CNNConfig | MinPNetConfig | OBBConfig:
+    if kind not in CONFIGS:
+        raise ValueError(f"model kind must be one of {MODEL_KINDS}, got {kind!r}")
+    cls = CONFIGS[kind]
+    fields = cls.__dataclass_fields__
+    unknown = set(overrides) - set(fields)
+    if unknown:
+        raise ValueError(f"unknown {kind} options {sorted(unknown)}; known: {sorted(fields)}")
+    clean = {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
+    return cls(**clean)  # type: ignore[arg-type]
+
+
+def config_to_dict(cfg: object) -> dict:
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(cfg).items()}  # type: ignore[call-overload]
+
+
+# --- networks -----------------------------------------------------------------------------
+class CNN(nn.Module):
+    """Figure 3: three 1D convolutions over the (height-sorted) points, pooling, MLP,
+    dropout, 6 outputs. Input ``(B, N, 3)`` normalised points, output ``(B, 6)``."""
+
+    input_kind = "cloud"
+
+    def __init__(self, cfg: CNNConfig = CNNConfig()) -> None:
+        super().__init__()
+        if len(cfg.filters) != len(cfg.kernel_sizes):
+            raise ValueError("CNN filters and kernel_sizes must have the same length")
+        if any(k % 2 == 0 for k in cfg.kernel_sizes):
+            raise ValueError("CNN kernel sizes must be odd (same padding)")
+        self.cfg = cfg
+        convs = []
+        cin = 3
+        for f, k in zip(cfg.filters, cfg.kernel_sizes, strict=True):
+            convs.append(PointLinear(cin * k, f, cfg.activation, cfg.point_bn))
+            cin = f
+        self.convs = nn.ModuleList(convs)
+        self.kernel_sizes = tuple(cfg.kernel_sizes)
+        self.pool = nn.AdaptiveMaxPool1d(cfg.pool_bins)
+        self.mlp, c = _mlp(cin * cfg.pool_bins, cfg.mlp, "relu", cfg.head_bn)
+        self.dropout = nn.Dropout(cfg.dropout)
+        self.head = nn.Linear(c, 6)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        B, N, _ = x.shape
+        if self.cfg.sort_by_height:
+            order = torch.argsort(x[:, :, 2], dim=1)
+            x = torch.gather(x, 1, order.unsqueeze(-1).expand(B, N, 3))
+        for conv, k in zip(self.convs, self.kernel_sizes, strict=True):
+            p = k // 2
+            xp = nn.functional.pad(x, (0, 0, p, p))  # pad the point axis
+            # (B, N, C, k) -> (B, N, C*k): the k neighbours of every point, one GEMM row
+            x = conv(xp.unfold(1, k, 1).reshape(B, N, -1))
+        x = self.pool(x.transpose(1, 2)).reshape(B, -1)  # (B, C*bins)
+        return self.head(self.dropout(self.mlp(x)))
+
+
+class TNet(nn.Module):
+    """PointNet's T-Net: predicts a ``k x k`` transform, initialised to the identity
+    (last layer weights zero, bias = flattened identity)."""
+
+    def __init__(
+        self, k: int, widths: tuple[int, ...], mlp: tuple[int, ...], point_bn: bool, head_bn: bool
+    ) -> None:
+        super().__init__()
+        self.k = k
+        self.features, c = _point_mlp(k, widths, "relu", point_bn)
+        self.mlp, c = _mlp(c, mlp, "relu", head_bn)
+        self.out = nn.Linear(c, k * k)
+        nn.init.zeros_(self.out.weight)
+        with torch.no_grad():
+            self.out.bias.copy_(torch.eye(k).flatten())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        g = self.features(x).max(dim=1).values
+        return self.out(self.mlp(g)).reshape(-1, self.k, self.k)
+
+
+class MinPNet(nn.Module):
+    """Figure 5: one T-Net transform stage, shared MLP (1D convs), max pooling, MLP,
+    dropout, 6 outputs. Permutation invariant in the points."""
+
+    input_kind = "cloud"
+
+    def __init__(self, cfg: MinPNetConfig = MinPNetConfig()) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.tnet = TNet(3, cfg.tnet_widths, cfg.tnet_mlp, cfg.point_bn, cfg.head_bn)
+        self.features, c = _point_mlp(3, cfg.widths, "relu", cfg.point_bn)
+        self.mlp, c = _mlp(c, cfg.mlp, "relu", cfg.head_bn)
+        self.dropout = nn.Dropout(cfg.dropout)
+        self.head = nn.Linear(c, 6)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        T = self.tnet(x)  # (B, 3, 3)
+        x = torch.bmm(x, T)
+        g = self.features(x).max(dim=1).values  # symmetric function: max over points
+        return self.head(self.dropout(self.mlp(g)))
+
+
+class OBBNet(nn.Module):
+    """OBB baseline: 12 box features -> MLP -> 6 outputs. Input ``(B, 12)`` normalised."""
+
+    input_kind = "obb"
+
+    def __init__(self, cfg: OBBConfig = OBBConfig()) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.mlp, c = _mlp(OBB_FEATURES, cfg.mlp, "relu", cfg.head_bn)
+        self.dropout = nn.Dropout(cfg.dropout)
+        self.head = nn.Linear(c, 6)
+
+    def forward(self, f: torch.Tensor) -> torch.Tensor:
+        return self.head(self.dropout(self.mlp(f)))
+
+
+NETWORKS = {"cnn": CNN, "min_pnet": MinPNet, "obb": OBBNet}
+
+
+def build_network(kind: str, cfg: object | None = None) -> nn.Module:
+    if kind not in NETWORKS:
+        raise ValueError(f"model kind must be one of {MODEL_KINDS}, got {kind!r}")
+    return NETWORKS[kind](cfg if cfg is not None else CONFIGS[kind]())
+
+
+# --- OBB features -------------------------------------------------------------------------
+def _canonical_axes(R: np.ndarray, ext: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    order = np.argsort(-ext, kind="stable")
+    axes = R[:, order].T.copy()  # rows = axes by extent, descending
+    for i in range(2):
+        j = int(np.argmax(np.abs(axes[i])))
+        if axes[i, j] < 0:
+            axes[i] = -axes[i]
+    return axes, ext[order]
+
+
+def obb_features(cloud: np.ndarray, method: str = "pca") -> np.ndarray:
+    """12 features of the oriented bounding box of one ``(N, 3)`` cloud: centre (3),
+    extents sorted descending (3), the two longest axes (3 + 3), each signed so that
+    its largest-magnitude component is positive (box axis signs are arbitrary).
+
+    ``method="pca"`` (default): box axes = principal axes of the points, extents from
+    the min/max of the projections (numpy, ~0.2 ms for 3000 points).
+    ``method="open3d"``: ``open3d.geometry.OrientedBoundingBox.create_from_points``
+    (~10 ms for 3000 points on this CPU, which alone would break the 5 ms Predict
+    budget; it agrees with the PCA box to a few mm on compact objects).
+    """
+    P = np.asarray(cloud, dtype=np.float64)
+    if method == "open3d":
+        import open3d as o3d
+
+        box = o3d.geometry.OrientedBoundingBox.create_from_points(o3d.utility.Vector3dVector(P))
+        axes, ext = _canonical_axes(np.asarray(box.R), np.asarray(box.extent))
+        return np.concatenate([np.asarray(box.center), ext, axes[0], axes[1]])
+    if method != "pca":
+        raise ValueError(f"OBB method must be 'pca' or 'open3d', got {method!r}")
+    mean = P.mean(axis=0)
+    C = np.cov((P - mean).T)
+    _, V = np.linalg.eigh(C)  # columns: principal axes
+    proj = (P - mean) @ V
+    lo, hi = proj.min(axis=0), proj.max(axis=0)
+    centre = mean + V @ ((lo + hi) / 2)
+    axes, ext = _canonical_axes(V, hi - lo)
+    return np.concatenate([centre, ext, axes[0], axes[1]])
+
+
+def obb_features_batch(clouds: np.ndarray) -> np.ndarray:
+    return np.stack([obb_features(c) for c in clouds]) if len(clouds) else np.zeros((0, 12))
+
+
+# --- inference helpers --------------------------------------------------------------------
+def _fold(linear: nn.Linear, bn: nn.BatchNorm1d) -> None:
+    scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+    with torch.no_grad():
+        linear.weight.mul_(scale[:, None])
+        linear.bias.copy_((linear.bias - bn.running_mean) * scale + bn.bias)
+
+
+def fuse_batchnorm(model: nn.Module) -> nn.Module:
+    """A copy of ``model`` in eval mode with every batch norm folded into its linear
+    layer: ``W' = diag(g / sqrt(v + eps)) W``, ``b' = (b - m) g / sqrt(v + eps) + beta``."""
+    fused = copy.deepcopy(model).eval()
+    for m in fused.modules():
+        if isinstance(m, PointLinear | DenseBlock) and isinstance(m.bn, nn.BatchNorm1d):
+            _fold(m.linear, m.bn)
+            m.bn = nn.Identity()
+    return fused
+
+
+@dataclass
+class FlopCount:
+    gemm_flops: int = 0
+    per_layer: list[tuple[str, int]] = field(default_factory=list)
+
+
+def count_flops(model: nn.Module, example: torch.Tensor) -> FlopCount:
+    """GEMM FLOPs (2 m k n per linear layer, plus the T-Net bmm) of one forward.
+
+    Element-wise work (bias, ReLU, batch norm, max) is not counted: these are the
+    FLOPs a matmul-peak comparison is about.
+    """
+    out = FlopCount()
+    hooks = []
+
+    def hook(name: str):  # type: ignore[no-untyped-def]
+        def fn(mod: nn.Module, inp: tuple[torch.Tensor, ...], _o: torch.Tensor) -> None:
+            if isinstance(mod, nn.Linear):
+                rows = inp[0].numel() // mod.in_features
+                f = 2 * rows * mod.in_features * mod.out_features
+            else:
+                return
+            out.gemm_flops += f
+            out.per_layer.append((name, f))
+
+        return fn
+
+    for name, m in model.named_modules():
+        if isinstance(m, nn.Linear):
+            hooks.append(m.register_forward_hook(hook(name)))
+    try:
+        with torch.inference_mode():
+            model(example)
+    finally:
+        for h in hooks:
+            h.remove()
+    if isinstance(model, MinPNet):
+        B, N, _ = example.shape
+        f = 2 * B * N * 3 * 3
+        out.gemm_flops += f
+        out.per_layer.append(("bmm", f))
+    return out

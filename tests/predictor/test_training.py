@@ -1,0 +1,251 @@
+"""Standardisation, training (overfit), checkpoints, registry and the train CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from eyegrasp import kinematics
+from eyegrasp.errors import FailedPrecondition, InvalidArgument
+from eyegrasp.transforms import rot_z
+from services.predictor import registry
+from services.predictor.checkpoint import (
+    load_network,
+    loaded_from_payload,
+    read_checkpoint,
+    save_checkpoint,
+)
+from services.predictor.cli import train_main
+from services.predictor.dataset import dataset_hash, load_dataset
+from services.predictor.standardize import (
+    JOINT_RANGE,
+    R_DOWN,
+    Standardizer,
+    tcp_to_vector,
+    vector_to_tcp,
+)
+from services.predictor.training import PAPER_AUGMENT_RATIO, TrainConfig, augment, train
+
+from .conftest import NPTS, TINY_NET
+
+
+# --- standardisation (Table 2) --------------------------------------------------------------
+@pytest.mark.parametrize("output", ["joints", "tcp"])
+def test_standardisation_round_trip_and_range(output):
+    s = Standardizer.for_output(output)
+    rng = np.random.default_rng(0)
+    y = rng.uniform(s.lo, s.hi, size=(100, 6))
+    z = s.forward(y)
+    assert np.all(z >= -1) and np.all(z <= 1)
+    np.testing.assert_allclose(s.inverse(z), y, atol=1e-12)
+    np.testing.assert_allclose(s.forward(s.lo), -1.0)
+    np.testing.assert_allclose(s.forward(s.hi), 1.0)
+    np.testing.assert_allclose(s.forward((s.lo + s.hi) / 2), 0.0, atol=1e-15)
+
+
+def test_joint_ranges_are_the_ur5_limits():
+    lo, hi = JOINT_RANGE
+    np.testing.assert_allclose(hi, [2 * np.pi, 2 * np.pi, np.pi, 2 * np.pi, 2 * np.pi, 2 * np.pi])
+    np.testing.assert_allclose(lo, -hi)
+    with pytest.raises(InvalidArgument):
+        Standardizer.for_output("quaternion")
+    with pytest.raises(InvalidArgument):
+        Standardizer(np.ones(6), np.zeros(6))
+
+
+def test_tcp_vector_round_trip_and_top_down_continuity():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        v = np.r_[rng.uniform(-0.5, 0.5, 3), rng.uniform(-1.0, 1.0, 3)]
+        np.testing.assert_allclose(tcp_to_vector(vector_to_tcp(v)), v, atol=1e-9)
+    # top-down grasps with yaw a: r = (0, 0, -a), continuous through a = 0
+    for a in np.linspace(-2.5, 2.5, 11):
+        T = np.eye(4)
+        T[:3, :3] = rot_z(a)[:3, :3] @ R_DOWN if rot_z(a).shape == (4, 4) else rot_z(a) @ R_DOWN
+        np.testing.assert_allclose(tcp_to_vector(T)[3:], [0, 0, -a], atol=1e-9)
+
+
+# --- augmentation -------------------------------------------------------------------------
+def test_paper_augmentation_count_and_noise():
+    rng = np.random.default_rng(0)
+    clouds = rng.normal(size=(325, 50, 3)).astype(np.float32)
+    y = rng.normal(size=(325, 6))
+    c2, y2 = augment(clouds, y, PAPER_AUGMENT_RATIO, 0.002, seed=0)
+    assert len(c2) == 595 and len(y2) == 595  # 325 base samples -> 595 (paper 5.2)
+    np.testing.assert_array_equal(c2[:325], clouds)
+    # every copy is some original plus N(0, 0.002^2) noise and keeps its label
+    for j in (325, 400, 594):
+        d = np.abs(clouds - c2[j]).reshape(325, -1).max(axis=1)
+        i = int(np.argmin(d))
+        np.testing.assert_array_equal(y2[j], y[i])
+        noise = (c2[j] - clouds[i]).ravel()
+        assert 0.0015 < noise.std() < 0.0025 and abs(noise.mean()) < 5e-4
+    c3, _ = augment(clouds, y, PAPER_AUGMENT_RATIO, 0.002, seed=0)
+    np.testing.assert_array_equal(c2, c3)  # seeded
+
+
+# --- training -----------------------------------------------------------------------------
+@pytest.mark.parametrize("kind", ["min_pnet", "cnn", "obb"])
+def test_tiny_dataset_overfits(tiny_dataset, kind):
+    ds = load_dataset(tiny_dataset)
+    cfg = TrainConfig(
+        kind=kind,
+        object_class="ball",
+        hand="two_finger",
+        epochs=150,
+        patience=1000,
+        split=(1.0, 0.0, 0.0),
+        augment_ratio=0.0,
+        batch_size=8,
+        micro_batch=8,
+        lr=1e-2,
+        net={**TINY_NET[kind], "dropout": 0.0},
+        progress=False,
+    )
+    res = train(ds, cfg)
+    h = res.history["loss"]
+    # standardised MSE (eq. 20) falls by > 3 orders of magnitude, to < 5e-5
+    assert h[-1] < 5e-5 and h[0] > 2000 * h[-1], (h[0], h[-1])
+
+
+def test_micro_batches_give_the_full_batch_gradient(tiny_dataset):
+    ds = load_dataset(tiny_dataset)
+    runs = []
+    for micro in (32, 3):
+        cfg = TrainConfig(kind="min_pnet", object_class="ball", hand="two_finger", epochs=2,
+                          patience=5, micro_batch=micro, net={**TINY_NET["min_pnet"], "dropout": 0.0},
+                          progress=False, augment_ratio=0.0)
+        runs.append(train(ds, cfg))
+    a, b = (r.payload["state_dict"] for r in runs)
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], atol=2e-5, rtol=1e-4)
+
+
+def test_training_uses_successful_grasps_of_one_combo(tiny_dataset):
+    ds = load_dataset(tiny_dataset)
+    res = train(ds, TrainConfig(kind="obb", object_class="ball", hand="two_finger", epochs=2,
+                                progress=False, net=TINY_NET["obb"]))
+    ok = ds.filter(object_class="ball", hand="two_finger", success=True)
+    m = res.metrics
+    assert m["n_train_base"] + m["n_val"] + m["n_test"] == len(ok) < 24
+    assert res.payload["dataset_hash"] == dataset_hash(ok)
+    assert m["n_train"] == m["n_train_base"] + round(PAPER_AUGMENT_RATIO * m["n_train_base"])
+    t = m["test"]
+    assert set(t["per_output_mae"]) == {f"{n}_deg" for n in
+                                        ("base", "shoulder", "elbow", "wrist1", "wrist2", "wrist3")}
+    assert t["tcp_mm_mean"] > 0
+
+
+def test_training_refuses_missing_data(tiny_dataset):
+    ds = load_dataset(tiny_dataset)
+    with pytest.raises(FailedPrecondition, match="usable samples"):
+        train(ds, TrainConfig(kind="cnn", object_class="bowl", hand="two_finger", progress=False))
+    with pytest.raises(InvalidArgument, match="model kind"):
+        train(ds, TrainConfig(kind="resnet", object_class="ball", hand="two_finger"))
+
+
+# --- checkpoints --------------------------------------------------------------------------
+def test_checkpoint_round_trip_gives_identical_outputs(tiny_dataset, tmp_path):
+    ds = load_dataset(tiny_dataset)
+    res = train(ds, TrainConfig(kind="min_pnet", object_class="ball", hand="two_finger", epochs=3,
+                                net=TINY_NET["min_pnet"], progress=False))
+    path = tmp_path / "m.pt"
+    sha = save_checkpoint(path, res.payload)
+    a = load_network(path)
+    b = load_network(path)
+    ref = loaded_from_payload(res.payload)
+    clouds = ds.cloud[:5]
+    ya, yb, yr = a.predict(clouds), b.predict(clouds), ref.predict(clouds)
+    np.testing.assert_array_equal(ya, yb)
+    np.testing.assert_array_equal(ya, yr)
+    # the fused inference net equals the trained net in eval mode
+    x = a.network_input(clouds)
+    with torch.inference_mode():
+        torch.testing.assert_close(a.net(x), res.net.eval()(x), atol=1e-6, rtol=1e-5)
+    assert a.sha256 == sha and a.model_id.endswith(sha[:10])
+    payload, _ = read_checkpoint(path)
+    assert payload["dataset_hash"] == res.payload["dataset_hash"]
+    assert payload["code_version"] and payload["net_config"]["widths"] == [16, 32, 64]
+    assert payload["output_range"]["hi"][2] == pytest.approx(np.pi)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.pt"]  # no temp files
+
+
+def test_predict_checks_its_input(tiny_models):
+    ents, _ = registry.entries(tiny_models)
+    m = load_network(next(e.checkpoint for e in ents if e.kind == "min_pnet"))
+    good = np.zeros((NPTS, 3), np.float32)
+    assert m.predict(good).shape == (1, 6)
+    assert m.predict(np.stack([good, good])).shape == (2, 6)
+    for bad, match in [
+        (np.zeros((NPTS, 2)), "shape"),
+        (np.zeros((NPTS + 1, 3)), f"takes {NPTS}"),
+        (np.zeros((0, 3)), "empty"),
+        (np.full((NPTS, 3), np.nan), "NaN"),
+        (np.zeros((1, 1, NPTS, 3)), "shape"),
+    ]:
+        with pytest.raises(InvalidArgument, match=match):
+            m.predict(bad)
+
+
+def test_unreadable_checkpoints(tmp_path):
+    with pytest.raises(FailedPrecondition, match="does not exist"):
+        load_network(tmp_path / "none.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(FailedPrecondition, match="not a readable checkpoint"):
+        load_network(tmp_path / "junk.pt")
+    torch.save({"format": "something-else"}, tmp_path / "other.pt")
+    with pytest.raises(FailedPrecondition, match="not an eyegrasp-predictor-checkpoint"):
+        load_network(tmp_path / "other.pt")
+
+
+# --- registry and CLI ---------------------------------------------------------------------
+def test_registry_lists_and_replaces(tiny_models, tmp_path):
+    ents, prefs = registry.entries(tiny_models)
+    keys = sorted((e.kind, e.object_class, e.hand, e.output) for e in ents)
+    assert keys == sorted([
+        ("cnn", "ball", "two_finger", "joints"),
+        ("min_pnet", "ball", "two_finger", "joints"),
+        ("obb", "ball", "two_finger", "joints"),
+        ("cnn", "bottle", "five_finger", "joints"),
+        ("min_pnet", "bottle", "five_finger", "tcp"),
+    ])
+    assert prefs["two_finger"][0] == "min_pnet" and prefs["five_finger"][0] == "cnn"
+    assert all(e.checkpoint.is_file() for e in ents)
+    # registering the same key again replaces the entry
+    reg = tmp_path / "registry.json"
+    payload, sha = read_checkpoint(ents[0].checkpoint)
+    registry.register(reg, ents[0].checkpoint, payload, sha)
+    registry.register(reg, ents[0].checkpoint, payload, sha)
+    assert len(json.loads(reg.read_text())["models"]) == 1
+    with pytest.raises(FailedPrecondition, match="eyegrasp train"):
+        registry.entries(tmp_path / "missing.json")
+
+
+def test_train_cli_all(tiny_dataset, tmp_path, capsys):
+    out = tmp_path / "models"
+    net = json.dumps(TINY_NET)
+    rc = train_main(["--data", str(tiny_dataset), "--all", "--epochs", "2", "--patience", "2",
+                     "--out", str(out), "--net", net, "--no-progress", "--threads", "1"])
+    assert rc == 0
+    ents, _ = registry.entries(out / "registry.json")
+    assert len(ents) == 6  # 3 kinds x 2 (class, hand) combos present
+    assert (out / "curves" / "min_pnet_ball_two_finger_joints.png").stat().st_size > 1000
+    table = (out / "results.md").read_text()
+    assert "| min_pnet | bottle | five_finger | joints |" in table
+    rows = json.loads((out / "results.json").read_text())
+    assert {r["kind"] for r in rows} == {"cnn", "min_pnet", "obb"}
+    assert "ms/epoch" in capsys.readouterr().out
+    assert train_main(["--data", str(tiny_dataset), "--kind", "cnn", "--out", str(out)]) == 2
+
+
+def test_synthetic_labels_are_consistent(tiny_dataset):
+    # the label function itself: FK of the label joints reproduces the label TCP
+    from eyegrasp.hands import T_FLANGE_TCP
+
+    ds = load_dataset(tiny_dataset)
+    for i in range(len(ds)):
+        T = kinematics.fk(ds.joints[i], T_FLANGE_TCP[str(ds.hand[i])])
+        np.testing.assert_allclose(T, ds.tcp[i], atol=1e-9)
