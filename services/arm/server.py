@@ -17,6 +17,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import grpc
@@ -276,3 +277,40 @@ def build(ctx: ServiceContext) -> Bundle:
     log.info("arm backend %s, tool %s, state %s", backend.name, options.tool,
              f"published on {key}" if key else "not published on Zenoh")
     return bundle
+
+
+@dataclass
+class LocalArm:
+    """An ArmService on 127.0.0.1 in this process (for other services' tests)."""
+
+    server: grpc.Server
+    port: int
+    backend: ArmBackend
+    health: Health
+    bundle: Bundle
+
+    @property
+    def address(self) -> str:
+        return f"127.0.0.1:{self.port}"
+
+    def stop(self) -> None:
+        self.server.stop(0).wait(5)
+        for fn in self.bundle.on_stop:
+            fn()
+
+
+def start_local(options: ArmOptions | None = None, backend: ArmBackend | None = None) -> LocalArm:
+    """Start an ArmService on 127.0.0.1:0 in front of ``backend`` (default: a fake arm
+    with ``options``); ``stop()`` it in teardown. The fake's fault injection stays
+    reachable through ``.backend``."""
+    from eyegrasp.service import create_server
+
+    options = options or ArmOptions()
+    if backend is None:
+        from services.arm.backends.fake import FakeArm
+
+        backend = FakeArm(options)
+    health = Health()
+    bundle, _ = build_bundle(Arm(backend, options), health, options)
+    server, port, health = create_server("127.0.0.1:0", bundle, health_reporter=health)
+    return LocalArm(server, port, backend, health, bundle)

@@ -138,3 +138,23 @@ def test_shutdown_with_the_arm_moving_stops_it() -> None:
     assert isinstance(out.get("error"), grpc.RpcError)
     ch.close()
     be.close()
+
+
+def test_start_local_for_other_services_tests() -> None:
+    from services.arm.server import start_local
+
+    local = start_local(ArmOptions(tool="five_finger", time_scale=20.0))
+    try:
+        assert local.health.serving
+        with grpc.insecure_channel(local.address) as ch:
+            stub = arm_pb2_grpc.ArmServiceStub(ch)
+            q = list(HOME_Q)
+            q[5] += 1.0
+            r = stub.MoveJ(arm_pb2.MoveJRequest(q=q), timeout=10)
+            assert r.reached and r.state.backend == "fake"
+            local.backend.protective_stop()  # type: ignore[attr-defined]
+            with pytest.raises(grpc.RpcError) as ei:
+                stub.MoveJ(arm_pb2.MoveJRequest(q=list(HOME_Q)), timeout=10)
+            assert ei.value.code() == grpc.StatusCode.FAILED_PRECONDITION
+    finally:
+        local.stop()

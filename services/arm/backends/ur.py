@@ -405,7 +405,13 @@ class URArm(ArmBackend):
         if st.safety_mode != SafetyMode.PROTECTIVE_STOP:
             raise FailedPrecondition("no protective stop to clear")
         assert self._dash is not None
-        reply = self._dash.request("unlock protective stop")
+        with contextlib.suppress(OSError, ConnectionError):
+            log.info("dashboard: %s", self._dash.request("close safety popup"))
+        try:
+            reply = self._dash.request("unlock protective stop")
+        except (OSError, ConnectionError) as e:
+            self._lost(f"dashboard: {e}")
+            raise Unavailable(f"UR dashboard connection lost: {e}") from None
         if not reply.startswith("Protective stop releasing"):
             raise FailedPrecondition(f"the controller refused to unlock the protective stop: {reply}")
         smp = self._wait(lambda s: s.safety_mode == SafetyMode.NORMAL, 5.0, "unlock protective stop")
