@@ -52,12 +52,13 @@ class CaptureResult:
 class Perception:
     def __init__(self, source: Source, detector: Detector, params: CloudParams,
                  cache_size: int = 64, chop_from_scene: bool = True,
-                 publishers: list[Callable[[list[ObjectCloudResult]], None]] | None = None
-                 ) -> None:
+                 publishers: list[Callable[[list[ObjectCloudResult]], None]] | None = None,
+                 frame_publishers: list[Callable[[Frame], None]] | None = None) -> None:
         self.source, self.detector, self.params = source, detector, params
         self.cache_size = cache_size
         self.chop_from_scene = chop_from_scene
         self.publishers = list(publishers or [])
+        self.frame_publishers = list(frame_publishers or [])
         self._cache: OrderedDict[str, ObjectCloudResult] = OrderedDict()
         self._lock = threading.Lock()        # one capture at a time (one camera)
         self._cache_lock = threading.Lock()
@@ -116,6 +117,11 @@ class Perception:
             while len(self._cache) > self.cache_size:
                 self._cache.popitem(last=False)
         if publish:
+            for fpub in self.frame_publishers:
+                try:
+                    fpub(frame)
+                except Exception:  # a stream failure must not fail Capture
+                    log.exception("publishing the frame cloud failed")
             for pub in self.publishers:
                 try:
                     pub(objects)

@@ -66,6 +66,10 @@ class PerceptionOptions:
     # streams
     publish: bool = True               # ObjectCloud on eyegrasp/<cell>/perception/cloud/...
     ros2_key: str = ""                 # also sensor_msgs/PointCloud2 (CDR) on this key ("" = off)
+    # Full-frame coloured cloud (base frame, every stride-th pixel) on
+    # eyegrasp/<cell>/perception/frame_cloud/latest, latest wins (DROP).
+    publish_frame_cloud: bool = False
+    frame_cloud_stride: int = 2
     cache_size: int = 64               # clouds kept for GetCloud
     timeout_s: float = 5.0             # deadline of calls to the sim
 
@@ -82,6 +86,8 @@ class PerceptionOptions:
             T = np.asarray(self.T_flange_camera, dtype=float)
             if T.shape != (4, 4):
                 raise ConfigError(f"T_flange_camera must be 4 rows of 4, got shape {T.shape}")
+        if not 1 <= self.frame_cloud_stride <= 16:
+            raise ConfigError("frame_cloud_stride must be 1..16")
         if self.cache_size < 1:
             raise ConfigError("cache_size must be >= 1")
         if self.timeout_s <= 0:

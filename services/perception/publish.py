@@ -11,6 +11,9 @@ Keys (``eyegrasp.zenoh_session.key``)::
                                                   queue of stale ones)
     <ros2_key> (option)                           sensor_msgs/msg/PointCloud2 as CDR,
                                                   DROP (a live topic), frame "base"
+    eyegrasp/<cell>/perception/frame_cloud/latest (option) the full frame as a coloured
+                                                  PointCloud (base frame, every
+                                                  stride-th pixel), DROP + express
 
 Payloads are ``eyegrasp.v1.ObjectCloud`` protobufs. A queryable on
 ``.../perception/cloud/*`` answers ``get`` for any cloud still in the LRU (and
@@ -137,3 +140,41 @@ class ZenohCloudPublisher:
                     ent.undeclare()
                 except Exception:  # session may already be closed
                     pass
+
+
+def frame_cloud(frame: Any, stride: int = 2, depth_max: float = 3.0) -> Any:
+    """Coloured full-frame PointCloud (base frame when the pose is known, else camera)."""
+    from eyegrasp import convert
+    from services.perception.pipeline import depth_to_points, transform_points
+
+    P, flat = depth_to_points(frame.depth, frame.intrinsics, 0.0, depth_max, stride)
+    frame_id = "camera"
+    if frame.T_base_camera is not None:
+        P, frame_id = transform_points(P, frame.T_base_camera), "base"
+    rgb = frame.rgb.reshape(-1, 3)[flat]
+    return convert.cloud_to_proto(P, frame_id, frame.stamp, rgb)
+
+
+class ZenohFramePublisher:
+    """Full-frame cloud, latest wins."""
+
+    def __init__(self, session: Any, cell: str, stride: int = 2) -> None:
+        import zenoh
+
+        from eyegrasp.zenoh_session import key
+
+        self.stride = stride
+        self.pub = session.declare_publisher(
+            key(cell, "perception", "frame_cloud", "latest"),
+            congestion_control=zenoh.CongestionControl.DROP, express=True)
+        self.published = 0
+
+    def __call__(self, frame: Any) -> None:
+        self.pub.put(frame_cloud(frame, self.stride).SerializeToString())
+        self.published += 1
+
+    def close(self) -> None:
+        try:
+            self.pub.undeclare()
+        except Exception:  # session may already be closed
+            pass

@@ -119,6 +119,12 @@ def build(ctx: ServiceContext) -> Bundle:
         pub = ZenohCloudPublisher(ctx.zenoh(), ctx.cell.name, opts.ros2_key, engine.get)
         engine.publishers.append(pub)
         on_stop.append(pub.close)
+        if opts.publish_frame_cloud:
+            from services.perception.publish import ZenohFramePublisher
+
+            fpub = ZenohFramePublisher(ctx.zenoh(), ctx.cell.name, opts.frame_cloud_stride)
+            engine.frame_publishers.append(fpub)
+            on_stop.append(fpub.close)
     if sim_channel is not None:
         watcher = SimHealthWatcher(sim_channel, ctx.health)
         on_stop.insert(0, watcher.close)

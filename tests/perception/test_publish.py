@@ -47,3 +47,36 @@ def test_ros2_key_receives_pointcloud2() -> None:
             sub.undeclare()
     finally:
         s.close()
+
+
+def test_frame_cloud_stream() -> None:
+    from eyegrasp import convert
+    from eyegrasp.zenoh_session import key, open_session, wait_for_matching
+
+    s = Served(cell_config({"publish_frame_cloud": True, "frame_cloud_stride": 4}))
+    got: list[bytes] = []
+    done = threading.Event()
+    try:
+        k = key(s.cell.name, "perception", "frame_cloud", "latest")
+        with open_session(s.cell.zenoh, "orchestrator") as z:
+            def on_sample(sample) -> None:  # type: ignore[no-untyped-def]
+                got.append(sample.payload.to_bytes())
+                done.set()
+
+            sub = z.declare_subscriber(k, on_sample)
+            probe = s.ctx.zenoh().declare_publisher(k)
+            assert wait_for_matching(probe, 10.0)
+            probe.undeclare()
+            s.stub.Capture(perception_pb2.CaptureRequest(seed=0), timeout=20)
+            assert done.wait(10.0)
+            from eyegrasp.v1 import common_pb2
+
+            msg = common_pb2.PointCloud.FromString(got[0])
+            xyz = convert.cloud_from_proto(msg, expected_frame="base")
+            assert len(xyz) == (640 // 4) * (480 // 4)   # the fake table fills the view
+            assert len(msg.rgb) == 3 * len(xyz)
+            # most of the view is the table top at z = 0 (exact analytic depth)
+            assert np.mean(np.abs(xyz[:, 2]) < 1e-5) > 0.8
+            sub.undeclare()
+    finally:
+        s.close()
