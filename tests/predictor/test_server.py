@@ -1,0 +1,250 @@
+"""The engine and the gRPC service on port 0: predictions, batching, bad input, cloud ids."""
+
+from __future__ import annotations
+
+from concurrent import futures
+
+import grpc
+import numpy as np
+import pytest
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+from eyegrasp import kinematics
+from eyegrasp.config import load_config
+from eyegrasp.convert import cloud_to_proto, joints_from_proto, pose_from_proto
+from eyegrasp.errors import FailedPrecondition, InvalidArgument
+from eyegrasp.hands import T_FLANGE_TCP
+from eyegrasp.service import make_context, serve
+from eyegrasp.v1 import common_pb2, perception_pb2, perception_pb2_grpc, predictor_pb2, predictor_pb2_grpc
+from services.predictor.dataset import load_dataset
+from services.predictor.engine import Predictor, Request
+from services.predictor.server import build
+
+from .conftest import NPTS
+
+BALL, BOTTLE = common_pb2.OBJECT_CLASS_BALL, common_pb2.OBJECT_CLASS_BOTTLE
+TWO, FIVE = common_pb2.GRIPPER_KIND_TWO_FINGER, common_pb2.GRIPPER_KIND_FIVE_FINGER
+
+
+# --- engine -------------------------------------------------------------------------------
+def test_engine_selects_by_preference_and_kind(tiny_models):
+    p = Predictor.from_registry(tiny_models)
+    assert p.select("ball", "two_finger").kind == "min_pnet"  # paper: Min-PNet for 2 fingers
+    assert p.select("bottle", "five_finger").kind == "cnn"  # paper: CNN for 5 fingers
+    assert p.select("ball", "two_finger", "obb").kind == "obb"
+    with pytest.raises(FailedPrecondition, match="no obb for class 'bottle'"):
+        p.select("bottle", "five_finger", "obb")
+    with pytest.raises(FailedPrecondition, match="no model for class 'bowl'"):
+        p.select("bowl", "two_finger")
+    with pytest.raises(InvalidArgument, match="object class"):
+        p.select("cup", "two_finger")
+
+
+def test_engine_batch_equals_single(tiny_models, tiny_dataset):
+    p = Predictor.from_registry(tiny_models)
+    ds = load_dataset(tiny_dataset)
+    reqs = [Request(ds.cloud[i], str(ds.object_class[i]), str(ds.hand[i])) for i in range(6)]
+    reqs.append(Request(ds.cloud[0], "ball", "two_finger", "cnn"))
+    batch = p.predict_batch(reqs)
+    for r, b in zip(reqs, batch, strict=True):
+        s = p.predict(r.cloud, r.object_class, r.hand, r.kind)
+        np.testing.assert_allclose(b.joints, s.joints, atol=1e-5)
+        assert b.model is s.model
+        T = kinematics.fk(b.joints, T_FLANGE_TCP[r.hand]) if b.model.output == "joints" else b.tcp
+        np.testing.assert_allclose(b.tcp, T, atol=1e-9)
+    # a bad request anywhere in the batch: nothing runs, the message names it
+    with pytest.raises(InvalidArgument, match="request 1: .*NaN"):
+        p.predict_batch([reqs[0], Request(np.full((NPTS, 3), np.nan), "ball", "two_finger")])
+
+
+def test_tcp_output_model_gets_joints_from_ik(tiny_models, tiny_dataset):
+    p = Predictor.from_registry(tiny_models)
+    ds = load_dataset(tiny_dataset).filter(object_class="bottle")
+    m = p.select("bottle", "five_finger", "min_pnet")
+    assert m.output == "tcp"
+    r = p.predict(ds.cloud[0], "bottle", "five_finger", "min_pnet")
+    if np.all(np.isfinite(r.joints)):  # reachable: FK of the IK joints is the TCP
+        np.testing.assert_allclose(kinematics.fk(r.joints, T_FLANGE_TCP["five_finger"]), r.tcp,
+                                   atol=1e-6)
+        assert r.validation.fk_tcp_error < 1e-6
+    else:
+        assert not r.validation.ok and "not reachable" in r.validation.reasons[0]
+
+
+# --- gRPC ---------------------------------------------------------------------------------
+class FakePerception(perception_pb2_grpc.PerceptionServiceServicer):
+    """A real PerceptionService servicer holding clouds by id (speaks the same interface)."""
+
+    def __init__(self, clouds):
+        self.clouds = clouds
+
+    def GetCloud(self, request, context):
+        if request.cloud_id not in self.clouds:
+            context.abort(grpc.StatusCode.NOT_FOUND, f"no cloud {request.cloud_id}")
+        xyz, cls = self.clouds[request.cloud_id]
+        return perception_pb2.ObjectCloud(
+            cloud_id=request.cloud_id,
+            detection=perception_pb2.Detection(object_class=cls),
+            cloud=cloud_to_proto(xyz, "base"),
+        )
+
+
+@pytest.fixture(scope="module")
+def perception(tiny_dataset):
+    ds = load_dataset(tiny_dataset)
+    server = grpc.server(futures.ThreadPoolExecutor(max_workers=2))
+    fake = FakePerception({"c1": (ds.cloud[0], BALL)})
+    perception_pb2_grpc.add_PerceptionServiceServicer_to_server(fake, server)
+    port = server.add_insecure_port("127.0.0.1:0")
+    server.start()
+    yield f"127.0.0.1:{port}"
+    server.stop(None)
+
+
+def _start(registry_path, perception_addr=None, **options):
+    cell = load_config("configs/fake_cell.toml")
+    if perception_addr:
+        cell.services["perception"] = type(cell.services["perception"])(
+            **{**cell.services["perception"].__dict__, "address": perception_addr}
+        )
+    ctx = make_context("predictor", cell, address="127.0.0.1:0",
+                       options={"registry": str(registry_path), **options})
+    server, port, _ = serve(ctx, build)
+    return ctx, server, grpc.insecure_channel(f"127.0.0.1:{port}")
+
+
+@pytest.fixture(scope="module")
+def client(tiny_models, perception):
+    ctx, server, ch = _start(tiny_models, perception)
+    yield predictor_pb2_grpc.PredictorServiceStub(ch), ch
+    ch.close()
+    server.stop(None)
+    ctx.close()
+
+
+def _req(cloud, cls=BALL, hand=TWO, **kw):
+    return predictor_pb2.PredictRequest(cloud=cloud_to_proto(cloud, "base"), object_class=cls,
+                                        hand=hand, **kw)
+
+
+def test_health_serving_and_list_models(client):
+    stub, ch = client
+    h = health_pb2_grpc.HealthStub(ch).Check(
+        health_pb2.HealthCheckRequest(service="eyegrasp.v1.PredictorService"), timeout=5)
+    assert h.status == health_pb2.HealthCheckResponse.SERVING
+    models = stub.ListModels(predictor_pb2.ListModelsRequest(), timeout=5).models
+    assert len(models) == 5
+    assert {(m.model, m.object_class, m.hand) for m in models} >= {
+        (predictor_pb2.MODEL_KIND_MIN_PNET, BALL, TWO), (predictor_pb2.MODEL_KIND_CNN, BOTTLE, FIVE)}
+    assert all(m.num_points == NPTS and m.checkpoint.endswith(".pt") for m in models)
+
+
+def test_predict_inline(client, tiny_dataset, tiny_models):
+    stub, _ = client
+    ds = load_dataset(tiny_dataset)
+    res = stub.Predict(_req(ds.cloud[0]), timeout=10)
+    assert res.model == predictor_pb2.MODEL_KIND_MIN_PNET
+    assert res.model_id.startswith("min_pnet/ball/two_finger/joints@")
+    q = joints_from_proto(res.joints)
+    expected = Predictor.from_registry(tiny_models).predict(ds.cloud[0], "ball", "two_finger")
+    np.testing.assert_allclose(q, expected.joints, atol=1e-5)
+    np.testing.assert_allclose(pose_from_proto(res.tcp),
+                               kinematics.fk(q, T_FLANGE_TCP["two_finger"]), atol=1e-6)
+    assert res.validation.ok == expected.validation.ok
+    assert list(res.validation.reasons) == expected.validation.reasons
+    assert res.inference_time > 0
+    res2 = stub.Predict(_req(ds.cloud[0], model=predictor_pb2.MODEL_KIND_OBB), timeout=10)
+    assert res2.model == predictor_pb2.MODEL_KIND_OBB
+
+
+def test_predict_by_cloud_id(client, tiny_dataset):
+    stub, _ = client
+    ds = load_dataset(tiny_dataset)
+    # class comes from the perception detection when the request leaves it unspecified
+    by_id = stub.Predict(predictor_pb2.PredictRequest(cloud_id="c1", hand=TWO), timeout=10)
+    inline = stub.Predict(_req(ds.cloud[0]), timeout=10)
+    assert list(by_id.joints.position) == pytest.approx(list(inline.joints.position), abs=1e-6)
+    with pytest.raises(grpc.RpcError) as e:
+        stub.Predict(predictor_pb2.PredictRequest(cloud_id="nope", hand=TWO), timeout=10)
+    assert e.value.code() == grpc.StatusCode.NOT_FOUND
+
+
+def test_predict_batch(client, tiny_dataset):
+    stub, _ = client
+    ds = load_dataset(tiny_dataset)
+    reqs = [_req(ds.cloud[i]) for i in range(4)] + [_req(ds.cloud[-1], BOTTLE, FIVE)]
+    out = stub.PredictBatch(predictor_pb2.PredictBatchRequest(requests=reqs), timeout=10)
+    assert len(out.predictions) == 5
+    assert out.predictions[-1].model_id.startswith("cnn/bottle/five_finger")
+    for r, p in zip(reqs[:4], out.predictions[:4], strict=True):
+        one = stub.Predict(r, timeout=10)
+        assert list(p.joints.position) == pytest.approx(list(one.joints.position), abs=1e-5)
+
+
+@pytest.mark.parametrize(
+    ("make", "code", "match"),
+    [
+        (lambda c: _req(c[:10]), grpc.StatusCode.INVALID_ARGUMENT, f"takes {NPTS}"),
+        (lambda c: _req(np.full_like(c, np.nan)), grpc.StatusCode.INVALID_ARGUMENT, "NaN"),
+        (lambda c: predictor_pb2.PredictRequest(cloud=common_pb2.PointCloud(count=0), object_class=BALL,
+                                                hand=TWO), grpc.StatusCode.INVALID_ARGUMENT, "0 points"),
+        (lambda c: predictor_pb2.PredictRequest(
+            cloud=common_pb2.PointCloud(count=NPTS, xyz=b"\0" * 12), object_class=BALL, hand=TWO),
+         grpc.StatusCode.INVALID_ARGUMENT, "bytes"),
+        (lambda c: _req(c, cls=common_pb2.OBJECT_CLASS_UNSPECIFIED), grpc.StatusCode.INVALID_ARGUMENT,
+         "object_class"),
+        (lambda c: _req(c, hand=common_pb2.GRIPPER_KIND_UNSPECIFIED), grpc.StatusCode.INVALID_ARGUMENT,
+         "GripperKind"),
+        (lambda c: _req(c, model=7), grpc.StatusCode.INVALID_ARGUMENT, "model kind"),
+        (lambda c: predictor_pb2.PredictRequest(object_class=BALL, hand=TWO),
+         grpc.StatusCode.INVALID_ARGUMENT, "no cloud"),
+        (lambda c: predictor_pb2.PredictRequest(
+            cloud=cloud_to_proto(c, "camera"), object_class=BALL, hand=TWO),
+         grpc.StatusCode.INVALID_ARGUMENT, "base frame"),
+        (lambda c: _req(c, cls=common_pb2.OBJECT_CLASS_BOWL), grpc.StatusCode.FAILED_PRECONDITION,
+         "no model for class 'bowl'"),
+        (lambda c: _req(c, current=common_pb2.JointState(position=[0.0, 1.0])),
+         grpc.StatusCode.INVALID_ARGUMENT, "6"),
+    ],
+)
+def test_bad_input(client, tiny_dataset, make, code, match):
+    stub, _ = client
+    cloud = load_dataset(tiny_dataset).cloud[0]
+    with pytest.raises(grpc.RpcError) as e:
+        stub.Predict(make(cloud), timeout=10)
+    assert e.value.code() == code, e.value.details()
+    assert match in e.value.details()
+
+
+def test_bad_request_in_batch_names_it(client, tiny_dataset):
+    stub, _ = client
+    c = load_dataset(tiny_dataset).cloud[0]
+    reqs = [_req(c), _req(c[:5])]
+    with pytest.raises(grpc.RpcError) as e:
+        stub.PredictBatch(predictor_pb2.PredictBatchRequest(requests=reqs), timeout=10)
+    assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    assert "request 1" in e.value.details()
+
+
+def test_no_registry_means_not_serving(tmp_path, tiny_dataset):
+    ctx, server, ch = _start(tmp_path / "registry.json")
+    try:
+        h = health_pb2_grpc.HealthStub(ch).Check(health_pb2.HealthCheckRequest(service=""), timeout=5)
+        assert h.status == health_pb2.HealthCheckResponse.NOT_SERVING
+        stub = predictor_pb2_grpc.PredictorServiceStub(ch)
+        with pytest.raises(grpc.RpcError) as e:
+            stub.Predict(_req(load_dataset(tiny_dataset).cloud[0]), timeout=5)
+        assert e.value.code() == grpc.StatusCode.FAILED_PRECONDITION
+        assert "eyegrasp train" in e.value.details()
+        assert len(stub.ListModels(predictor_pb2.ListModelsRequest(), timeout=5).models) == 0
+    finally:
+        ch.close()
+        server.stop(None)
+        ctx.close()
+
+
+def test_unknown_option_is_refused(tiny_models):
+    cell = load_config("configs/fake_cell.toml")
+    ctx = make_context("predictor", cell, address="127.0.0.1:0", options={"regsitry": "x"})
+    with pytest.raises(Exception, match="regsitry"):
+        build(ctx)
