@@ -129,7 +129,8 @@ class GripperServicer(gripper_pb2_grpc.GripperServiceServicer):
 
     def GetState(self, request: gripper_pb2.GetGripperStateRequest,
                  context: grpc.ServicerContext) -> gripper_pb2.GripperState:
-        return self._guard(self.backend.state)
+        # During a motion: the state the driver polled last, instead of waiting for it.
+        return self._guard(self.backend.peek)
 
     def StreamState(self, request: gripper_pb2.StreamGripperStateRequest,
                     context: grpc.ServicerContext) -> Iterator[gripper_pb2.GripperState]:

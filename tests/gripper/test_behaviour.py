@@ -191,3 +191,15 @@ def test_stream_shows_the_hand_moving_during_a_slow_close(rig_name: str) -> None
         assert len(seen_moving) >= 2, seen_moving
         assert seen_moving == sorted(seen_moving)  # closing monotonically
         assert any(0 < p < 1 for p in seen_moving), seen_moving  # caught mid-stroke
+
+
+def test_get_state_during_a_motion_answers_without_waiting_for_it() -> None:
+    for s in serve_rig(RIG_FACTORIES["qbsofthand"]()):
+        fut = s.stub.Close.future(gripper_pb2.CloseRequest(speed=0.2), timeout=T)  # ~0.5 s
+        mid_motion = []
+        while not fut.done():
+            st = s.stub.GetState(gripper_pb2.GetGripperStateRequest(), timeout=T)
+            # answered while the Close is still running: it did not wait for the motion
+            mid_motion.append(st.moving and not fut.done())
+        assert fut.result().position >= 1 - TOL
+        assert any(mid_motion), "no GetState answered mid-motion"

@@ -174,3 +174,24 @@ def test_robotiq_deadline(robotiq) -> None:
     b.connect()
     with pytest.raises(DeadlineExceeded, match="not done within"):
         b.close(speed=0.01, timeout=0.03)
+
+
+def test_robotiq_rtu_over_tcp_gateway() -> None:
+    """device = "tcp://host:port": the same RTU frames through a serial-to-Ethernet gateway."""
+    from services.gripper.backends import make_backend
+    from services.gripper.options import GripperOptions
+
+    dev = FakeRobotiq2F85(transport="tcp", full_stroke_s=0.1, activation_s=0.02)
+    b = make_backend("robotiq2f85", GripperOptions(hand="two_finger", device=dev.path,
+                                                   io_timeout_s=0.2, poll_period_s=0.003))
+    try:
+        assert b.close(force=1.0, speed=1.0).position == 1.0
+        assert rtu("09 10 03 E8 00 03 06 09 00 00 FF FF FF") in dev.frames_in
+        dev.cut()
+        with pytest.raises(Unavailable):
+            b.state()
+        dev.mend()
+        assert b.open(speed=1.0).position == 0.0
+    finally:
+        b.close_connection()
+        dev.close()

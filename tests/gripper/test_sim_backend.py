@@ -36,3 +36,34 @@ def test_sim_down_at_start_is_unavailable_with_the_address(standin) -> None:
                      sim_address=standin.address)
     with pytest.raises(Unavailable, match=standin.address):
         b.connect()
+
+
+def test_build_from_the_cell_config_follows_the_sim(standin) -> None:
+    """build(ctx) with backend sim: NOT_SERVING while the sim is down, SERVING once up."""
+    import grpc
+    from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+    from eyegrasp.config import load_config, with_service
+    from eyegrasp.service import create_server, make_context
+    from services.gripper.server import build
+
+    standin.stop()
+    cell = with_service(load_config("configs/sim_cell.toml"), "sim", address=standin.address)
+    ctx = make_context("gripper", cell, address="127.0.0.1:0", backend="sim",
+                       options={"hand": "two_finger", "health_period_s": 0.05,
+                                "io_timeout_s": 0.1})
+    bundle = build(ctx)
+    server, port, _ = create_server("127.0.0.1:0", bundle, health_reporter=ctx.health)
+    try:
+        S = health_pb2.HealthCheckResponse
+        with grpc.insecure_channel(f"127.0.0.1:{port}") as ch:
+            watch = health_pb2_grpc.HealthStub(ch).Watch(
+                health_pb2.HealthCheckRequest(service="eyegrasp.v1.GripperService"), timeout=10)
+            assert next(watch).status == S.NOT_SERVING
+            standin.start()  # same port
+            assert next(watch).status == S.SERVING
+            watch.cancel()
+    finally:
+        server.stop(None)
+        for fn in bundle.on_stop:
+            fn()

@@ -170,12 +170,15 @@ class QbSoftHandBackend(GripperBackend):
                 self._ser = None
 
     def _disconnect(self) -> None:
-        if self._ser is not None:
-            try:
-                self._transact(qb.CMD_ACTIVATE, bytes([0]), reply=False)
-            except Unavailable:
-                pass
+        # The motors stay active: a service restart must not drop a held object
+        # (qbrobotics' ROS driver deactivates on close; deactivate() does that).
         self._close_serial()
+
+    def deactivate(self) -> None:
+        """Switch the motors off (the hand goes limp and releases what it holds)."""
+        with self.lock:
+            self._require_connected()
+            self._transact(qb.CMD_ACTIVATE, bytes([0]), reply=False)
 
     # -- measurements ---------------------------------------------------------------------
     def _measure(self) -> tuple[int, float, bool]:

@@ -15,15 +15,22 @@ request frames (for golden-byte tests).
 from __future__ import annotations
 
 import asyncio
+import socket
 import threading
 from typing import Any
 
 from pymodbus import FramerType
 from pymodbus.constants import ExcCodes
-from pymodbus.server import ModbusSerialServer
+from pymodbus.server import ModbusSerialServer, ModbusTcpServer
 from pymodbus.simulator import DataType, SimData, SimDevice
 
 from services.gripper.fakes.pty import PtyBridge
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 class RegisterModel:
@@ -46,11 +53,17 @@ class RegisterModel:
 
 
 class FakeModbusDevice:
-    def __init__(self, model: RegisterModel, slave_id: int, *, baud: int = 115200) -> None:
+    def __init__(self, model: RegisterModel, slave_id: int, *, baud: int = 115200,
+                 transport: str = "serial") -> None:
+        if transport not in ("serial", "tcp"):
+            raise ValueError(f"transport must be 'serial' or 'tcp', got {transport!r}")
         self.model = model
         self.slave_id = slave_id
         self.baud = baud
+        self.transport = transport
         self.bridge = PtyBridge()
+        self.tcp_port = _free_port() if transport == "tcp" else 0
+        self._cut = False
         self.frames_in: list[bytes] = []
         self._loop = asyncio.new_event_loop()
         self._server: ModbusSerialServer | None = None
@@ -65,13 +78,17 @@ class FakeModbusDevice:
 
     @property
     def path(self) -> str:
-        """The serial port the driver opens."""
+        """What the driver opens: the serial port, or ``tcp://127.0.0.1:PORT``."""
+        if self.transport == "tcp":
+            return f"tcp://127.0.0.1:{self.tcp_port}"
         return self.bridge.path_a
 
     def cut(self) -> None:
+        self._cut = True
         self.bridge.cut()
 
     def mend(self) -> None:
+        self._cut = False
         self.bridge.mend()
 
     async def _action(self, fc: int, start: int, address: int, count: int,
@@ -87,6 +104,8 @@ class FakeModbusDevice:
 
     def _trace(self, sending: bool, data: bytes) -> bytes:
         if not sending:
+            if self._cut:
+                return b""  # TCP transport: requests vanish, as behind a dead gateway
             self.frames_in.append(bytes(data))
             if data and data[0] != self.slave_id:
                 # Another slave's frame: on RS-485 it is simply not answered. (pymodbus'
@@ -108,12 +127,18 @@ class FakeModbusDevice:
         )
         self._stopped = asyncio.Event()
         try:
-            self._server = ModbusSerialServer(
-                device, framer=FramerType.RTU, port=self.bridge.path_b, baudrate=self.baud,
-                timeout=0.05, trace_packet=self._trace,
-            )
+            if self.transport == "tcp":  # RTU frames over TCP (a serial gateway)
+                self._server = ModbusTcpServer(
+                    device, framer=FramerType.RTU, address=("127.0.0.1", self.tcp_port),
+                    trace_packet=self._trace,
+                )
+            else:
+                self._server = ModbusSerialServer(
+                    device, framer=FramerType.RTU, port=self.bridge.path_b, baudrate=self.baud,
+                    timeout=0.05, trace_packet=self._trace,
+                )
             if not await self._server.listen():
-                raise RuntimeError(f"pymodbus could not open {self.bridge.path_b}")
+                raise RuntimeError(f"pymodbus could not open {self.path}")
         except BaseException as e:
             self._error = e
             self._ready.set()

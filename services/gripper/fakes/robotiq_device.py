@@ -103,8 +103,9 @@ class Robotiq2F85Model(RegisterModel):
 
 
 class FakeRobotiq2F85(FakeModbusDevice):
-    def __init__(self, *, slave_id: int = rq.DEFAULT_SLAVE, **model_kw: float) -> None:
-        super().__init__(Robotiq2F85Model(**model_kw), slave_id)
+    def __init__(self, *, slave_id: int = rq.DEFAULT_SLAVE, transport: str = "serial",
+                 **model_kw: float) -> None:
+        super().__init__(Robotiq2F85Model(**model_kw), slave_id, transport=transport)
         self.m: Robotiq2F85Model = self.model  # type: ignore[assignment]
 
     def set_object_count(self, count: int | None) -> None:
