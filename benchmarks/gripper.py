@@ -43,7 +43,8 @@ from services.gripper.core import GripperBackend, hand_spec
 from services.gripper.options import GripperOptions
 from services.gripper.server import make_bundle
 
-OPTS = dict(health_period_s=5.0, io_timeout_s=0.5, motion_timeout_s=10.0, poll_period_s=0.002)
+OPTS: dict[str, Any] = dict(health_period_s=5.0, io_timeout_s=0.5, motion_timeout_s=10.0,
+                            poll_period_s=0.002)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -82,23 +83,23 @@ def _device(name: str) -> Iterator[tuple[GripperBackend, Callable[[], None]]]:
         from services.gripper.fakes.robotiq_device import FakeRobotiq2F85
         from services.gripper.fakes.xeg32_device import FakeXeg32
 
-        dev: Any = (FakeRobotiq2F85(full_stroke_s=0.1, activation_s=0.02) if name == "robotiq2f85"
-                    else FakeXeg32(speed_scale=4.0, home_s=0.02))
+        mdev: Any = (FakeRobotiq2F85(full_stroke_s=0.1, activation_s=0.02) if name == "robotiq2f85"
+                     else FakeXeg32(speed_scale=4.0, home_s=0.02))
         try:
-            yield make_backend(name, GripperOptions(hand="two_finger", device=dev.path,
-                                                    **OPTS)), dev.close
+            yield make_backend(name, GripperOptions(hand="two_finger", device=mdev.path,
+                                                    **OPTS)), mdev.close
         finally:
-            dev.close()
+            mdev.close()
         return
     if name == "robotiq_urcap":
         from services.gripper.fakes.urcap_device import FakeUrcap
 
-        dev = FakeUrcap(full_stroke_s=0.1, activation_s=0.02)
+        udev = FakeUrcap(full_stroke_s=0.1, activation_s=0.02)
         try:
-            yield make_backend("robotiq_urcap", GripperOptions(hand="two_finger",
-                                                               device=dev.address, **OPTS)), dev.stop
+            yield make_backend("robotiq_urcap", GripperOptions(
+                hand="two_finger", device=udev.address, **OPTS)), udev.stop
         finally:
-            dev.stop()
+            udev.stop()
         return
     raise SystemExit(f"unknown backend {name!r}")
 
@@ -107,7 +108,7 @@ class _Constant(gripper_pb2_grpc.GripperServiceServicer):
     def __init__(self) -> None:
         self.msg = gripper_pb2.GripperState(kind=common_pb2.GRIPPER_KIND_TWO_FINGER, model="none")
 
-    def GetState(self, request, context):
+    def GetState(self, request: Any, context: Any) -> gripper_pb2.GripperState:
         return self.msg
 
 

@@ -13,16 +13,16 @@ def make_backend(name: str, options: GripperOptions, *, sim_address: str = "") -
     Drivers are imported lazily so the fake/sim backends need no pyserial/pymodbus.
     """
     spec = options.spec_for(name)
-    common = {"default_force": options.default_force, "default_speed": options.default_speed}
+    df, ds = options.default_force, options.default_speed
     if name == "fake":
         from services.gripper.backends.fake import FakeBackend
 
-        return FakeBackend(spec, object_width=options.fake_object_width, **common)
+        return FakeBackend(spec, object_width=options.fake_object_width, default_force=df, default_speed=ds)
     if name == "sim":
         from services.gripper.backends.sim import SimBackend
 
         return SimBackend(spec, sim_address, io_timeout_s=options.io_timeout_s,
-                          motion_timeout_s=options.motion_timeout_s, **common)
+                          motion_timeout_s=options.motion_timeout_s, default_force=df, default_speed=ds)
     if name == "qbsofthand":
         from services.gripper.backends.qbsofthand import QbSoftHandBackend
 

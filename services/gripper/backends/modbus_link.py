@@ -35,6 +35,7 @@ class ModbusLink:
         from pymodbus import FramerType
         from pymodbus.client import ModbusSerialClient, ModbusTcpClient
 
+        client: Any
         if self.device.startswith("tcp://"):
             host, _, port = self.device.removeprefix("tcp://").rpartition(":")
             if not host or not port.isdigit():

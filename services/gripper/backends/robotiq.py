@@ -26,6 +26,8 @@ fingers meet near gPO 227-230, so a calibrated map is a per-unit refinement).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 from eyegrasp.errors import DeadlineExceeded, FailedPrecondition, Unavailable
 from services.gripper.backends.modbus_link import ModbusLink
@@ -34,6 +36,7 @@ from services.gripper.options import GripperOptions
 
 OUTPUT = 0x03E8
 STATUS = 0x07D0
+T = TypeVar("T")
 DEFAULT_SLAVE = 9
 DEFAULT_BAUD = 115200
 RACT, RGTO = 0x01, 0x08
@@ -101,7 +104,7 @@ class Robotiq2F85Backend(GripperBackend):
                    default_force=o.default_force, default_speed=o.default_speed)
 
     # -- link -----------------------------------------------------------------------------
-    def _io(self, fn, *a):  # type: ignore[no-untyped-def]
+    def _io(self, fn: Callable[..., T], *a: Any) -> T:
         try:
             return fn(*a)
         except Unavailable:

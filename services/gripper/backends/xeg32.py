@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 from eyegrasp.errors import DeadlineExceeded, FailedPrecondition, Unavailable
 from services.gripper.backends.modbus_link import ModbusLink
@@ -42,6 +44,7 @@ REG_MOVE = 0x0630
 REG_EXPERT = 0x0640
 REG_STATUS = 0x0301
 MODEL_CODE = 32
+T = TypeVar("T")
 DEFAULT_SLAVE = 1
 DEFAULT_BAUD = 115200
 TRAVEL_MAX = 3200  # 0.01 mm units: 32 mm stroke
@@ -80,7 +83,7 @@ class Xeg32Backend(GripperBackend):
                    position_tolerance=o.position_tolerance, default_force=o.default_force,
                    default_speed=o.default_speed)
 
-    def _io(self, fn, *a):  # type: ignore[no-untyped-def]
+    def _io(self, fn: Callable[..., T], *a: Any) -> T:
         try:
             return fn(*a)
         except Unavailable:

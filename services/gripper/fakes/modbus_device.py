@@ -66,7 +66,7 @@ class FakeModbusDevice:
         self._cut = False
         self.frames_in: list[bytes] = []
         self._loop = asyncio.new_event_loop()
-        self._server: ModbusSerialServer | None = None
+        self._server: Any = None
         self._ready = threading.Event()
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name="fake-modbus", daemon=True)

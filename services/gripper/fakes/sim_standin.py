@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import threading
 from concurrent import futures
+from typing import Any
 
 import grpc
 
@@ -18,7 +19,7 @@ A = sim_pb2.SimGripperCommand
 
 
 class ScriptedSim(sim_pb2_grpc.SimServiceServicer):
-    def __init__(self, kind: int = common_pb2.GRIPPER_KIND_FIVE_FINGER) -> None:
+    def __init__(self, kind: Any = common_pb2.GRIPPER_KIND_FIVE_FINGER) -> None:
         self.kind = kind
         self.position = 0.0
         self.contact: float | None = None
@@ -43,7 +44,8 @@ class ScriptedSim(sim_pb2_grpc.SimServiceServicer):
         s.header.stamp = self.time
         return s
 
-    def GripperCommand(self, request, context):
+    def GripperCommand(self, request: sim_pb2.SimGripperCommand,
+                       context: grpc.ServicerContext) -> gripper_pb2.GripperState:
         with self.lock:
             self.commands.append(request)
             if request.action == A.ACTION_OPEN:
@@ -64,14 +66,16 @@ class ScriptedSim(sim_pb2_grpc.SimServiceServicer):
             self._unsettled = self.settle_steps
             return self._state()
 
-    def Step(self, request, context):
+    def Step(self, request: sim_pb2.SimStepRequest,
+             context: grpc.ServicerContext) -> sim_pb2.SimStepResponse:
         with self.lock:
             self.steps += 1
             self.time += request.duration
             self._unsettled = max(0, self._unsettled - 1)
             return sim_pb2.SimStepResponse(sim_time=self.time)
 
-    def GetGripperState(self, request, context):
+    def GetGripperState(self, request: gripper_pb2.GetGripperStateRequest,
+                        context: grpc.ServicerContext) -> gripper_pb2.GripperState:
         with self.lock:
             return self._state()
 
@@ -79,7 +83,7 @@ class ScriptedSim(sim_pb2_grpc.SimServiceServicer):
 class SimProcessStandIn:
     """Runs a ScriptedSim on a fixed loopback port; stop()/start() model the sim dying."""
 
-    def __init__(self, kind: int = common_pb2.GRIPPER_KIND_FIVE_FINGER) -> None:
+    def __init__(self, kind: Any = common_pb2.GRIPPER_KIND_FIVE_FINGER) -> None:
         self.sim = ScriptedSim(kind)
         self.server: grpc.Server | None = None
         self.port = 0
