@@ -229,14 +229,16 @@ class ToleranceSweepRequest(_message.Message):
     def __init__(self, design_id: _Optional[str] = ..., design: _Optional[_Union[DesignRequest, _Mapping]] = ..., tau_i: _Optional[float] = ..., tau_o: _Optional[float] = ..., reference: _Optional[_Union[ReferenceType, str]] = ..., duration: _Optional[float] = ..., max_tau_s: _Optional[float] = ..., tolerance: _Optional[float] = ..., coriolis: _Optional[_Union[CoriolisForm, str]] = ..., check_linear: _Optional[bool] = ...) -> None: ...
 
 class SweepPoint(_message.Message):
-    __slots__ = ("tau_s", "metrics", "linear_stable")
+    __slots__ = ("tau_s", "metrics", "linear_stable", "floquet_radius")
     TAU_S_FIELD_NUMBER: _ClassVar[int]
     METRICS_FIELD_NUMBER: _ClassVar[int]
     LINEAR_STABLE_FIELD_NUMBER: _ClassVar[int]
+    FLOQUET_RADIUS_FIELD_NUMBER: _ClassVar[int]
     tau_s: float
     metrics: Metrics
     linear_stable: bool
-    def __init__(self, tau_s: _Optional[float] = ..., metrics: _Optional[_Union[Metrics, _Mapping]] = ..., linear_stable: _Optional[bool] = ...) -> None: ...
+    floquet_radius: float
+    def __init__(self, tau_s: _Optional[float] = ..., metrics: _Optional[_Union[Metrics, _Mapping]] = ..., linear_stable: _Optional[bool] = ..., floquet_radius: _Optional[float] = ...) -> None: ...
 
 class ToleranceSweepResponse(_message.Message):
     __slots__ = ("tolerable_tau_s", "points", "design_id")

@@ -76,6 +76,14 @@ class PaperTracker:
         self.u_prev = np.zeros(m)
         self.k = 0
 
+    def state_vector(self) -> np.ndarray:
+        """The tracker's memory [x_hat(k-1), u(k-1)] (linear-loop analysis)."""
+        return np.concatenate([self.x_hat, self.u_prev])
+
+    def set_state_vector(self, v: np.ndarray) -> None:
+        n = self.x_hat.shape[0]
+        self.x_hat, self.u_prev = np.array(v[:n], dtype=float), np.array(v[n:], dtype=float)
+
     def step(self, y: np.ndarray, r_next: np.ndarray) -> np.ndarray:
         """u(kT) from y(kT) and r*(kT) = r(kT + preview)."""
         self.x_hat = self._Ax @ self.x_hat + self._Au @ self.u_prev + self._Ld @ y

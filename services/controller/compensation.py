@@ -82,6 +82,15 @@ class DelayCompensatingTracker:
         self._u = [np.zeros(m) for _ in range(self._depth)]  # _u[-1] = u(k-1), _u[-j] = u(k-j)
         self.k = 0
 
+    def state_vector(self) -> np.ndarray:
+        """The tracker's memory [w_hat(k-1), u(k-depth) .. u(k-1)] (linear-loop analysis)."""
+        return np.concatenate([self.w_hat, *self._u])
+
+    def set_state_vector(self, v: np.ndarray) -> None:
+        n, m = self.w_hat.shape[0], self.design.H.shape[1]
+        self.w_hat = np.array(v[:n], dtype=float)
+        self._u = [np.array(v[n + i * m: n + (i + 1) * m], dtype=float) for i in range(self._depth)]
+
     def step(self, y: np.ndarray, r_next: np.ndarray) -> np.ndarray:
         u = self._u
         wb = self._G @ self.w_hat

@@ -148,7 +148,8 @@ class ControllerServicer(pb_grpc.ControllerServiceServicer):
         return pb.ToleranceSweepResponse(
             tolerable_tau_s=tol.tolerable_tau_s, design_id=design_id,
             points=[pb.SweepPoint(tau_s=p.tau_s, metrics=metrics_to_proto(p.metrics),
-                                  linear_stable=bool(p.linear_stable) if p.linear_stable is not None else p.metrics.bounded)
+                                  linear_stable=bool(p.linear_stable) if p.linear_stable is not None else p.metrics.bounded,
+                                  floquet_radius=p.floquet_radius or 0.0)
                     for p in tol.points])
 
     def Step(self, request_iterator: Iterator[pb.StepRequest], context) -> Iterator[pb.StepResponse]:  # type: ignore[no-untyped-def]

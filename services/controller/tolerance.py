@@ -3,10 +3,10 @@ bounded on the nonlinear plant (eq. 23), found by bisection, plus sweeps over th
 design weights Qc/Rc (the paper's Table 1 reports one point of this curve: tau_s between
 0.12T and 0.13T, for weights it does not give).
 
-The linearised check runs the same loop on the linear plant x' = A x(t - tau_s) +
-B u(t - tau_i) (same grid, same delays) from a small initial state with r = 0 and asks
-whether the state decays: its growth factor over the last half of the run (per second)
-must be below 1.
+The linearised check (:func:`linear_spectral_radius`) computes the dominant Floquet
+multiplier of the same loop on the linear plant x' = A x(t - tau_s) + B u(t - tau_i) (same
+grid, same delays): stable when it is below 1. :func:`linear_decay_rate` is an independent
+simulation-based cross-check (growth of the state from a small initial condition).
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ class SweepPoint:
     tau_s: float
     metrics: Metrics
     linear_stable: bool | None = None
+    floquet_radius: float | None = None
 
 
 @dataclass
@@ -75,8 +76,9 @@ def tolerable_tau_s(make_tracker: Callable[[], object], tau_i: float, tau_o: flo
     def run(ts: float) -> bool:
         d = Delays(tau_i, tau_o, ts)
         res = simulate(tracker, d, ref, duration, coriolis=coriolis, saturate=saturate, substeps=substeps)
-        lin = linear_decay_rate(tracker, d, substeps=substeps) < 1.0 if check_linear else None
-        p = SweepPoint(ts, res.metrics, lin)
+        rho = linear_spectral_radius(tracker, d, substeps=substeps) if check_linear else None
+        lin = (rho < 1.0) if rho is not None else None
+        p = SweepPoint(ts, res.metrics, lin, rho)
         points.append(p)
         if on_point:
             on_point(p)
@@ -95,3 +97,66 @@ def tolerable_tau_s(make_tracker: Callable[[], object], tau_i: float, tau_o: flo
             hi = mid
     points.sort(key=lambda p: p.tau_s)
     return Tolerance(lo, True, False, points)
+
+
+def linear_spectral_radius(tracker, delays: Delays, substeps: int = 100) -> float:  # type: ignore[no-untyped-def]
+    """Largest Floquet multiplier |mu| of the linearised sampled-data loop on the fine grid.
+
+    The loop x' = A x(t - tau_s) + B u(t - tau_i), y(kT) = C x(kT - tau_o), with the tracker,
+    is linear and T-periodic; over one sample it maps its state z(k) = (grid states X and
+    one-sided derivatives Dr, Dl over the delay window, inputs still pending, tracker memory)
+    to z(k+1) exactly as :func:`simulate` steps it. The map is applied matrix-free (one
+    sample of the same C kernel per product) and its dominant eigenvalue found with ARPACK
+    (dense eig for small windows). |mu| < 1 <=> the discretised linearised loop is stable.
+    """
+    import scipy.sparse.linalg as spla
+
+    from services.controller.plant import FineGridPlant
+
+    A, B, _ = linearize()
+    T = tracker.design.T
+    M = substeps
+    h = T / M
+    win = int(math.ceil(max(delays.tau_s, delays.tau_o) / h + 1e-9)) + 2
+    q = int(math.ceil(delays.tau_i / T + 1e-9)) + 1  # pending inputs u(k0-q) .. u(k0-1)
+    k0 = int(math.ceil(win / M)) + q + 2
+    n0 = k0 * M
+    lo = n0 - win
+    tracker.reset()
+    ns = tracker.state_vector().size
+    nX = 4 * (win + 1)
+    sizes = [nX, 4 * win, 4 * win, 2 * q, ns]
+    dim = sum(sizes)
+    plant = FineGridPlant(T, k0 + 1, delays, substeps=M, linear=(A, B), xmax=math.inf)
+    zero_r = np.zeros(2)
+
+    def apply(v: np.ndarray) -> np.ndarray:
+        v = np.asarray(v, dtype=float).ravel()
+        a = np.cumsum([0, *sizes])
+        plant.X[:] = 0.0
+        plant.Dr[:] = 0.0
+        plant.Dl[:] = 0.0
+        plant.Uc[:] = 0.0
+        plant.X[lo:n0 + 1] = v[a[0]:a[1]].reshape(-1, 4)
+        plant.Dr[lo:n0] = v[a[1]:a[2]].reshape(-1, 4)
+        plant.Dl[lo + 1:n0 + 1] = v[a[2]:a[3]].reshape(-1, 4)
+        plant.Uc[k0 - q:k0] = v[a[3]:a[4]].reshape(-1, 2)
+        tracker.set_state_vector(v[a[4]:a[5]])
+        plant.n, plant.k_applied, plant.diverged = n0, k0, False
+        u = tracker.step(plant.output(k0), zero_r)
+        plant.apply(k0, u)
+        plant.advance(k0 + 1)
+        l2, n2 = lo + M, n0 + M
+        return np.concatenate([plant.X[l2:n2 + 1].ravel(), plant.Dr[l2:n2].ravel(), plant.Dl[l2 + 1:n2 + 1].ravel(),
+                               plant.Uc[k0 + 1 - q:k0 + 1].ravel(), tracker.state_vector()])
+
+    if dim <= 300:
+        Mat = np.column_stack([apply(e) for e in np.eye(dim)])
+        rho = float(np.abs(np.linalg.eigvals(Mat)).max())
+    else:
+        op = spla.LinearOperator((dim, dim), matvec=apply, dtype=float)
+        v0 = np.random.default_rng(0).normal(size=dim)
+        vals = spla.eigs(op, k=4, which="LM", v0=v0, return_eigenvectors=False, tol=1e-10, maxiter=5000)
+        rho = float(np.abs(vals).max())
+    tracker.reset()
+    return rho

@@ -87,3 +87,21 @@ def test_saturation_limits_torque(design):
     assert np.abs(res.u).max() <= 150.0 + 1e-12
     free = cl.simulate(cl.PaperTracker(design), Delays(TI, TO, 0), 2, 1.0)
     assert np.abs(free.u).max() > 1000.0
+
+
+def test_floquet_radius_without_delays_is_the_exact_loop_radius(design):
+    from services.controller.tolerance import linear_spectral_radius
+    rho = linear_spectral_radius(cl.PaperTracker(design), Delays())
+    assert rho == pytest.approx(design.spectral_radius(), abs=1e-10)
+    rho_c = linear_spectral_radius(DelayCompensatingTracker(design, TI, TO), Delays(TI, TO, 0))
+    assert rho_c == pytest.approx(design.spectral_radius(), abs=1e-8)  # delays fully compensated
+
+
+@pytest.mark.parametrize("ts, stable", [(0.0, True), (0.1 * T, True), (0.12 * T, True), (0.13 * T, False),
+                                        (0.2 * T, False)])
+def test_floquet_radius_and_simulated_growth_agree(design, ts, stable):
+    from services.controller.tolerance import linear_spectral_radius
+    tr = cl.PaperTracker(design)
+    d = Delays(TI, TO, ts)
+    assert (linear_spectral_radius(tr, d) < 1.0) == stable
+    assert (linear_decay_rate(tr, d) < 1.0) == stable
