@@ -40,24 +40,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _trial_rows(world, cells, n: int) -> tuple[list[dict], list[float]]:
-    from services.sim.evaluate_oracle import pick_and_place
-    from services.sim.oracle import plan_grasp
+    from services.sim.evaluate_oracle import trial
 
     rows, walls = [], []
     for obj, hand in cells:
-        w_t, s_t, ok = [], [], 0
-        for seed in range(n):
-            t0 = time.perf_counter()
-            world.reset(seed=seed, object=obj, hand=hand)
-            sim0 = 0.0
-            plan = plan_grasp(world, "target", hand)
-            pick_and_place(world, plan)
-            ok += world.judge().place_success
-            w_t.append(time.perf_counter() - t0)
-            s_t.append(world.data.time - sim0)
-        wall = float(np.mean(w_t))
-        sim = float(np.mean(s_t))
-        walls += w_t
+        res = [trial(world, obj, hand, seed) for seed in range(n)]
+        wall = float(np.mean([r["wall_time"] for r in res]))
+        sim = float(np.mean([r["sim_time"] for r in res]))
+        walls += [r["wall_time"] for r in res]
+        ok = sum(r["place_success"] for r in res)
         rows.append({"row": f"trial {obj}/{hand}", "wall_ms": wall * 1e3, "sim_s": sim,
                      "rtf": sim / wall, "n": n, "note": f"{ok}/{n} placed"})
     return rows, walls

@@ -5,7 +5,7 @@ with the World (no gRPC), on several cores.
     python -m services.sim.evaluate_oracle --objects ball --hands two_finger --trials 5
 
 One trial (the protocol of the paper's section 5.3 with the judge of VGN / Kasaei et
-al.): reset(seed) -> MoveJ pre-grasp -> MoveL grasp -> close -> MoveL lift 15 cm ->
+al.): reset(seed) -> MoveJ observe -> plan -> MoveJ pre-grasp -> MoveL grasp -> close -> MoveL lift 15 cm ->
 MoveJ above the place area -> MoveL down -> open -> MoveL up -> settle 0.5 s -> judge
 (grasp success: lifted >= 10 cm in the hand and held through transport; place
 success: then resting in the place area). Every run writes a timestamped CSV of its
@@ -29,7 +29,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
-__all__ = ["FIELDS", "main", "pick_and_place", "run_trials"]
+__all__ = ["FIELDS", "main", "pick_and_place", "run_trials", "trial"]
 
 FIELDS = ["object", "hand", "seed", "strategy", "grasp_success", "place_success", "max_lift",
           "holding_after_lift", "reason", "sim_time", "wall_time"]
@@ -69,18 +69,23 @@ def pick_and_place(world, plan) -> dict:
 
 
 def _trial(task: tuple[str, str, int]) -> dict:
+    obj, hand, seed = task
+    return trial(_world(), obj, hand, seed)
+
+
+def trial(w, obj: str, hand: str, seed: int) -> dict:
+    """One oracle pick-and-place in World ``w``; returns the CSV row."""
     from eyegrasp.errors import EyegraspError
 
     from .oracle import plan_grasp
 
-    obj, hand, seed = task
-    w = _world()
     t0 = time.perf_counter()
     row = {"object": obj, "hand": hand, "seed": seed, "strategy": "", "grasp_success": False,
            "place_success": False, "max_lift": 0.0, "holding_after_lift": False, "reason": "",
            "sim_time": 0.0}
     try:
-        w.reset(seed=seed, object=obj, hand=hand)
+        scene = w.reset(seed=seed, object=obj, hand=hand)
+        w.movej(scene.observe_q, speed=1.4, acceleration=2.0)  # as the pipeline does
         plan = plan_grasp(w, "target", hand)
         row["strategy"] = plan.strategy
         out = pick_and_place(w, plan)

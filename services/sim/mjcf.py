@@ -379,7 +379,7 @@ def scene_xml(hand: str, objects: Sequence[SceneObjectSpec], *,
                  f'rgba="0.15 0.45 0.22 1"/>')
     return f"""<mujoco model="eyegrasp_cell">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10"/>
+  <option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10" jacobian="sparse"/>
   <visual>
     <global offwidth="1280" offheight="960"/>
     <quality shadowsize="0" offsamples="0"/>

@@ -114,7 +114,7 @@ def _candidates(world, name: str, hand: str) -> tuple[str, list[tuple[np.ndarray
         if cls == common_pb2.OBJECT_CLASS_BOWL:
             # fingers closed (outer faces 66 mm apart) down next to the floor, then opened
             floor_top = table + 0.013
-            tip_clear = 0.006
+            tip_clear = 0.009
             p = np.array([T_obj[0, 3], T_obj[1, 3], floor_top + tip_clear + s.pad_length / 2])
             for yaw in np.linspace(0, math.pi, 6, endpoint=False):
                 R = _frame(down, _rz(yaw) @ radial)
@@ -193,6 +193,32 @@ def _free(world, q: np.ndarray) -> bool:
     return True
 
 
+def _path_clear(world, qa: np.ndarray, qb: np.ndarray, n: int = 16, upto: float = 1.0) -> bool:
+    """The joint-space path qa -> qb (what MoveJ follows) keeps the robot off the table
+    and off every object up to fraction ``upto`` of the way (sampled at n points)."""
+    import mujoco
+
+    m = world.model
+    sd = world._scratch
+    robot, static = world._robot_geom, world._static_geom
+    obj = world._obj_geom_owner >= 0
+    for u in np.linspace(0.0, upto, n):
+        sd.qpos[:] = world.data.qpos
+        sd.qpos[world._arm_qadr] = qa + (qb - qa) * u
+        mujoco.mj_kinematics(m, sd)
+        mujoco.mj_collision(m, sd)
+        k = sd.ncon
+        if not k:
+            continue
+        g = sd.contact.geom[:k]
+        dist = sd.contact.dist[:k]
+        other = static | obj
+        hit = ((robot[g[:, 0]] & other[g[:, 1]]) | (robot[g[:, 1]] & other[g[:, 0]])) & (dist < 0.0)
+        if hit.any():
+            return False
+    return True
+
+
 def plan_grasp(world, name: str = "target", hand: str | None = None) -> GraspPlanResult:
     """Plan a grasp of object ``name`` for ``hand`` (default: the scene's hand)."""
     world._require_built()
@@ -206,9 +232,12 @@ def plan_grasp(world, name: str = "target", hand: str | None = None) -> GraspPla
     obj_xy = o.T_base_object[:2, 3]
     best = None
     for T_g, approach in cands:
-        pre_d = 0.10
+        # pre-grasp 10 cm back along the approach; for side approaches also 6 cm up, so
+        # that the MoveJ there does not sweep the hand through a tall object
         T_pre = T_g.copy()
-        T_pre[:3, 3] = T_g[:3, 3] - approach * pre_d
+        T_pre[:3, 3] = T_g[:3, 3] - approach * 0.10
+        if abs(approach[2]) < 0.5:
+            T_pre[2, 3] += 0.06
         T_lift = T_g.copy()
         T_lift[2, 3] += 0.15
         # place: rotate the grasp about the base z axis to the place area's azimuth
@@ -230,6 +259,9 @@ def plan_grasp(world, name: str = "target", hand: str | None = None) -> GraspPla
         if not all(np.all(kin.in_limits(q)) for q in qs + qp):
             continue
         if not all(_free(world, q) for q in qs + qp):
+            continue
+        # no contact on the way to the pre-grasp, nor on the first half of the approach
+        if not (_path_clear(world, q0, qs[0]) and _path_clear(world, qs[0], qs[1], 8, 0.5)):
             continue
         # cost: joint travel, penalising large wrist-3 turns
         cost = float(np.linalg.norm(qs[0] - q0) + np.linalg.norm(qp[0] - qs[2]))

@@ -327,3 +327,29 @@ def test_user_mesh_is_decomposed_into_convex_pieces(world, tmp_path):
     s2 = world.reset(seed=0, spec=[ObjectRequest("mesh", mesh_path=str(p), scale=1.5, mass=0.12,
                                                  object_class=common_pb2.OBJECT_CLASS_OTHER)])
     np.testing.assert_allclose(s2.objects[0].size, [0.12, 0.12, 0.075], atol=3e-3)
+
+
+def test_a_mujoco_warning_invalidates_the_world_until_reset(world):
+    from eyegrasp.errors import FailedPrecondition
+    from services.sim.world import SimulationError
+
+    world.reset(seed=0, object="ball", hand="two_finger")
+    # an absurd velocity makes MuJoCo reset the state and raise a warning
+    world.data.qvel[world.model.jnt_dofadr[world.model.body_jntadr[world._obj_body["target"]]]] = 1e12
+    with pytest.raises(SimulationError, match="MuJoCo warning"):
+        world.step(0.1)
+    with pytest.raises(FailedPrecondition, match="Reset"):
+        world.movej(mjcf.HOME_Q)
+    world.reset(seed=0, object="ball", hand="two_finger")
+    world.step(0.05)  # healthy again
+
+
+def test_realtime_paces_to_the_wall_clock(world):
+    import time
+
+    world.reset(seed=0, object="ball", hand="two_finger", realtime=True)
+    t0 = time.perf_counter()
+    world.step(0.3)
+    assert time.perf_counter() - t0 >= 0.29  # never faster than simulated time
+    world.reset(seed=0, object="ball", hand="two_finger")
+    assert world.realtime is False
