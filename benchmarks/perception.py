@@ -126,6 +126,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "speedup_vs_baseline": p50["baseline/open3d"] / p50["ours/organized"],
         "frame": "640x480, D435-like noise, one object per frame",
         "threads": 1,
+        # other work on the machine inflates every number alike: recorded for context
+        "load_average_1min": __import__("os").getloadavg()[0],
     }
 
 
