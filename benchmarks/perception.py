@@ -19,6 +19,7 @@ on the simulator. ``python -m benchmarks perception [--quick]``.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from typing import Any
 
@@ -127,7 +128,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "frame": "640x480, D435-like noise, one object per frame",
         "threads": 1,
         # other work on the machine inflates every number alike: recorded for context
-        "load_average_1min": __import__("os").getloadavg()[0],
+        "load_average_1min": os.getloadavg()[0],
     }
 
 

@@ -19,6 +19,7 @@ messages sent 2 ms apart.
 from __future__ import annotations
 
 import argparse
+import os
 import multiprocessing as mp
 import socket
 import struct
@@ -262,7 +263,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     return {"rows": rows, "payload_bytes": len(data), "points": args.points,
             "rates_per_round": rates,
             "decode": bool(args.decode), "congestion_control": "BLOCK",
-            "load_average_1min": __import__("os").getloadavg()[0],
+            "load_average_1min": os.getloadavg()[0],
             "zenoh_vs_tcp": best / tcp, "target_vs_tcp": 1.0}
 
 
