@@ -170,7 +170,7 @@ def test_stream_rejects_bad_rate(served: Served) -> None:
     assert _code(next, stream) == grpc.StatusCode.INVALID_ARGUMENT
 
 
-@pytest.mark.parametrize("rig_name", ["qbsofthand", "robotiq2f85", "xeg32"])
+@pytest.mark.parametrize("rig_name", ["qbsofthand", "robotiq2f85", "xeg32", "robotiq_urcap"])
 def test_stream_shows_the_hand_moving_during_a_slow_close(rig_name: str) -> None:
     """The stream keeps going while a command holds the device (polled states)."""
     for s in serve_rig(RIG_FACTORIES[rig_name]()):

@@ -149,8 +149,13 @@ class RobotiqUrcapBackend(GripperBackend):
         while True:
             if fault := self._fault():
                 raise FailedPrecondition(f"gripper fault during the motion: {fault}")
-            if self._get("PRE") == pos and self._get("OBJ") != rq.OBJ_MOVING:
+            obj = self._get("OBJ")
+            if self._get("PRE") == pos and obj != rq.OBJ_MOVING:
                 return self._snapshot()
+            p = self._get("POS") / 255.0
+            self._observe(GripperState(kind=self.spec.kind, model=self.spec.model, position=p,
+                                       aperture=self.spec.aperture(p), moving=True,
+                                       stamp=time.time()))
             if time.monotonic() > deadline:
                 raise DeadlineExceeded(f"{self.where()}: motion to {cmd.position:.3f} not done "
                                        f"within {limit:.2f} s")
