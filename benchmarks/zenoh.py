@@ -19,8 +19,8 @@ messages sent 2 ms apart.
 from __future__ import annotations
 
 import argparse
-import os
 import multiprocessing as mp
+import os
 import socket
 import struct
 import time
