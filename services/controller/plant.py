@@ -264,6 +264,7 @@ class FineGridPlant:
         if use_c and lib is None:
             raise RuntimeError(_kernel.reason())
         self._lib = lib
+        self._lists: tuple[list, list, list] | None = None
         if lib is not None:
             dp = ctypes.POINTER(ctypes.c_double)
             self._args = (self.prm.ctypes.data_as(dp), self.mode, self.X.ctypes.data_as(dp),
@@ -293,7 +294,14 @@ class FineGridPlant:
                                         ctypes.byref(self._nstop))
             nstop = self._nstop.value
         else:
-            X, Dr, Dl = self.X.tolist(), self.Dr.tolist(), self.Dl.tolist()
+            # persistent row lists; refresh the history window the lookups can touch (and row 0)
+            if self._lists is None:
+                self._lists = (self.X.tolist(), self.Dr.tolist(), self.Dl.tolist())
+            X, Dr, Dl = self._lists
+            w0 = max(0, self.n - int(math.ceil(max(self.ds, self.do))) - 3)
+            for rows, arr in ((X, self.X), (Dr, self.Dr), (Dl, self.Dl)):
+                rows[0] = arr[0].tolist()
+                rows[w0:self.n + 1] = arr[w0:self.n + 1].tolist()
             rc, nstop = _py_integrate(self.prm.tolist(), self.mode, X, Dr, Dl, self.n, n1, self.h,
                                       self.Uc[: self.k_applied].tolist(), self.k_applied, self.M,
                                       self.di_int, self.di_frac, self.ds, self.xmax)
