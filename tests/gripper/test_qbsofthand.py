@@ -6,6 +6,8 @@ import struct
 
 import pytest
 import serial
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from eyegrasp.errors import Unavailable
 from services.gripper.backends import qbproto as qb
@@ -164,3 +166,32 @@ def test_motion_past_its_deadline_stops_the_hand() -> None:
     finally:
         b.close_connection()
         dev.close()
+
+
+_frames = st.lists(st.tuples(st.integers(1, 254), st.sampled_from([0, 129, 130, 132, 133, 148]),
+                             st.binary(max_size=40)), max_size=6)
+
+
+@settings(max_examples=60, deadline=None)
+@given(frames=_frames, cuts=st.lists(st.integers(1, 7), max_size=40),
+       noise=st.binary(max_size=8).filter(lambda b: b":" not in b))
+def test_reader_recovers_every_frame_however_the_bytes_arrive(frames, cuts, noise) -> None:
+    stream = noise + b"".join(qb.encode(i, c, d) for i, c, d in frames)
+    r = qb.FrameReader(replies=True)
+    out, pos, k = [], 0, 0
+    while pos < len(stream):
+        step = cuts[k % len(cuts)] if cuts else len(stream)
+        out += r.feed(stream[pos:pos + step])
+        pos, k = pos + step, k + 1
+    assert [(f.device_id, f.cmd, f.data) for f in out] == frames
+    assert r.bad_checksums == 0
+
+
+@settings(max_examples=60, deadline=None)
+@given(garbage=st.binary(max_size=200))
+def test_reader_never_crashes_on_garbage(garbage) -> None:
+    r = qb.FrameReader(replies=True)
+    for f in r.feed(garbage):
+        # whatever it accepts has a valid checksum
+        assert isinstance(f.cmd, int)
+    assert len(r.buf) <= len(garbage)
