@@ -1,0 +1,274 @@
+"""``eyegrasp collect``: grasp data collection in the simulator with the oracle.
+
+random scene (seed) -> perception cloud -> oracle grasp (``SimService.PlanGrasp``) ->
+executed by the state machine -> sample recorded with its judged outcome, through
+``services.predictor.dataset.DatasetWriter`` (atomic shards + manifest).
+
+Parallelism: ``--workers N`` worker processes (spawned), each owning a complete
+in-process cell (``LocalCell``: the sim World and the perception pipeline served on
+loopback port 0, arm/gripper commands sent straight to the sim), run the pure
+per-trial function ``run_trial(spec, cell)``; the parent is the only writer. The unit
+of work is ``(TrialSpec) -> TrialResult`` on plain data, so an existing engine can fan
+it out across machines instead of the local pool, e.g. with Ray::
+
+    @ray.remote
+    def trial(spec): return run_trial(spec, worker_cell())
+
+Resumable: the dataset stores every sample's seed; a rerun with the same arguments
+skips the seeds already present (and those attempted without a sample, listed in
+``collect_state.json``), so an interrupted collection continues where it stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import multiprocessing as mp
+import os
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from orchestrator.cell import HANDS, TRAINING_OBJECTS, TrialSpec
+from orchestrator.trial import TrialOptions, TrialResult, run_trial
+
+log = logging.getLogger("orchestrator.collect")
+STATE = "collect_state.json"
+
+_CELL: Any = None  # the worker process's cell
+_LOCAL: Any = None
+_OPTIONS: TrialOptions | None = None
+
+
+def _worker_init(config: str | None, trial_options: TrialOptions) -> None:
+    """Per worker process: one in-process cell (sim + perception)."""
+    global _CELL, _LOCAL, _OPTIONS
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from eyegrasp.config import load_config
+    from eyegrasp.runtime import limit_threads
+    from orchestrator.local import LocalCell
+
+    limit_threads(1)
+    logging.basicConfig(level=logging.WARNING)
+    cfg = load_config(config)
+    _LOCAL = LocalCell(cfg, ["sim", "perception"], direct_sim=True,
+                       options={"perception": {"publish": False}})
+    _CELL = _LOCAL.start().grpc_cell
+    _OPTIONS = trial_options
+
+
+def _worker_trial(spec: TrialSpec) -> TrialResult:
+    assert _CELL is not None
+    r = run_trial(spec, _CELL, _OPTIONS)
+    r.steps, r.calls, r.snapshot = [], [], None  # keep what crosses the pipe small
+    return r
+
+
+def sample_of(r: TrialResult, source: str = "sim-oracle") -> Any | None:
+    """The dataset sample of a trial, or None when it never got a cloud and a grasp."""
+    from services.predictor.dataset import Sample
+
+    if r.cloud is None or r.grasp is None or r.grasp_tcp is None or r.object_pose is None:
+        return None
+    if r.failed_state == "reset" or not r.judged:
+        return None  # no ground-truth outcome: do not label it
+    return Sample(cloud=r.cloud, object_class=r.spec.object_class, hand=r.spec.hand,
+                  joints=r.grasp, tcp=r.grasp_tcp, object_pose=r.object_pose, seed=r.spec.seed,
+                  object_name=r.spec.object, source=source, success=bool(r.grasp_success),
+                  reason=(r.reason or "")[:128])
+
+
+def done_seeds(out: Path) -> set[int]:
+    """Seeds already in the dataset at ``out`` plus those attempted without a sample."""
+    seeds: set[int] = set()
+    if (out / "manifest.json").exists():
+        from services.predictor.dataset import read_manifest
+
+        for shard in read_manifest(out)["shards"]:
+            with np.load(out / shard["file"]) as z:
+                seeds.update(int(s) for s in z["seed"])
+    state = out / STATE
+    if state.exists():
+        seeds.update(int(s) for s in json.loads(state.read_text()).get("no_sample", []))
+    return seeds
+
+
+def plan(trials: int, objects: Sequence[str], hands: Sequence[str], seed: int) -> list[TrialSpec]:
+    """``trials`` specs cycling (object, hand); seed = ``seed + i`` identifies a trial."""
+    cells = [(o, h) for h in hands for o in objects]
+    return [TrialSpec(index=i, seed=seed + i, object=cells[i % len(cells)][0],
+                      hand=cells[i % len(cells)][1], model="oracle", depth_noise=True)
+            for i in range(trials)]
+
+
+def _worker_main(config: str | None, topts: TrialOptions, tasks: Any, results: Any) -> None:
+    """A worker process: its own cell; specs in, results out; None stops it."""
+    _worker_init(config, topts)
+    try:
+        while (spec := tasks.get()) is not None:
+            results.put(("start", os.getpid(), spec))
+            try:
+                results.put(("done", os.getpid(), _worker_trial(spec)))
+            except Exception as exc:  # a bug: report it, keep the worker
+                results.put(("error", os.getpid(), (spec, repr(exc))))
+    finally:
+        _LOCAL.stop()
+
+
+def _run_pool(specs: list[TrialSpec], workers: int, config: str | None,
+              topts: TrialOptions) -> Iterator[TrialResult]:
+    """Worker processes (spawned: MuJoCo/EGL must not be forked) fed from a queue. Each
+    stops its cell before exiting; a worker that dies has its trial reported lost."""
+    import queue as queue_mod
+
+    ctx = mp.get_context("spawn")
+    tasks, results = ctx.Queue(), ctx.Queue()
+    for spec in specs:
+        tasks.put(spec)
+    procs = [ctx.Process(target=_worker_main, args=(config, topts, tasks, results),
+                         daemon=True, name=f"collect-{i}") for i in range(workers)]
+    for pr in procs:
+        tasks.put(None)
+        pr.start()
+    in_flight: dict[int, TrialSpec] = {}
+    left = len(specs)
+    try:
+        while left:
+            try:
+                kind, pid, payload = results.get(timeout=5.0)
+            except queue_mod.Empty:
+                dead = [pr for pr in procs if not pr.is_alive() and pr.pid in in_flight]
+                for pr in dead:
+                    spec = in_flight.pop(pr.pid)
+                    log.error("worker %d died (exit %s) in trial %d", pr.pid, pr.exitcode,
+                              spec.index)
+                    left -= 1
+                if not any(pr.is_alive() for pr in procs) and left:
+                    raise RuntimeError(f"all collection workers exited with {left} trials left") from None
+                continue
+            if kind == "start":
+                in_flight[pid] = payload
+            elif kind == "done":
+                in_flight.pop(pid, None)
+                left -= 1
+                yield payload
+            else:
+                spec, err = payload
+                in_flight.pop(pid, None)
+                left -= 1
+                log.error("trial %d raised in worker %d: %s", spec.index, pid, err)
+    finally:
+        for pr in procs:
+            pr.join(timeout=30)
+        for pr in procs:
+            if pr.is_alive():
+                pr.terminate()
+                pr.join(timeout=5)
+
+
+def _run_inline(specs: list[TrialSpec], config: str | None,
+                topts: TrialOptions) -> Iterator[TrialResult]:
+    _worker_init(config, topts)
+    try:
+        for spec in specs:
+            yield _worker_trial(spec)
+    finally:
+        _LOCAL.stop()
+
+
+def collect(out: Path, specs: list[TrialSpec], *, workers: int, config: str | None,
+            topts: TrialOptions, shard_size: int = 64, progress: bool = True) -> dict[str, Any]:
+    from tqdm import tqdm
+
+    from eyegrasp.runtime import atomic_write_text
+    from services.predictor.dataset import DatasetWriter
+
+    skip = done_seeds(out)
+    todo = [s for s in specs if s.seed not in skip]
+    stats = {"planned": len(specs), "skipped": len(specs) - len(todo), "samples": 0,
+             "success": 0, "no_sample": 0, "faults": 0}
+    if not todo:
+        return stats
+    state_path = out / STATE
+    no_sample = set(json.loads(state_path.read_text()).get("no_sample", [])) \
+        if state_path.exists() else set()
+    t0 = time.monotonic()
+    results = (_run_pool(todo, workers, config, topts) if workers > 1
+               else _run_inline(todo, config, topts))
+    writer = DatasetWriter(out, shard_size=shard_size)
+    bar = tqdm(total=len(todo), desc="collect", unit="trial", disable=not progress,
+               file=sys.stderr, dynamic_ncols=True)
+    count = 0
+    try:
+        for r in results:
+            count += 1
+            sample = sample_of(r)
+            if sample is None:
+                no_sample.add(r.spec.seed)
+                stats["no_sample"] += 1
+            else:
+                writer.append(sample)
+                stats["samples"] += 1
+                stats["success"] += int(sample.success)
+            stats["faults"] += int(r.faulted)
+            bar.update(1)
+            bar.set_postfix(samples=stats["samples"], ok=stats["success"])
+            if count % shard_size == 0:
+                writer.flush()
+                atomic_write_text(state_path, json.dumps({"no_sample": sorted(no_sample)}))
+    finally:
+        bar.close()
+        writer.close()
+        atomic_write_text(state_path, json.dumps({"no_sample": sorted(no_sample)}))
+    stats["wall_s"] = time.monotonic() - t0
+    stats["trials_per_hour"] = 3600.0 * len(todo) / max(stats["wall_s"], 1e-9)
+    return stats
+
+
+def collect_main(argv: Sequence[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="eyegrasp collect",
+        description="Collect a grasp dataset in the simulator with the oracle planner "
+                    "(random scenes, perception clouds, executed grasps, judged outcomes).")
+    p.add_argument("--out", required=True, help="dataset folder (created or resumed)")
+    p.add_argument("--trials", type=int, default=200)
+    p.add_argument("--objects", default=",".join(TRAINING_OBJECTS))
+    p.add_argument("--hands", default=",".join(HANDS))
+    p.add_argument("--seed", type=int, default=0, help="seed of the first trial")
+    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                   help="worker processes, each with its own in-process cell (default: 2)")
+    p.add_argument("--shard-size", type=int, default=64)
+    p.add_argument("--config", help="cell config (default: configs/sim_cell.toml)")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
+    try:
+        objects = [o.strip() for o in args.objects.split(",") if o.strip()]
+        hands = [h.strip() for h in args.hands.split(",") if h.strip()]
+        if args.trials < 1 or args.workers < 1 or args.shard_size < 1:
+            raise ValueError("--trials, --workers and --shard-size must be >= 1")
+        specs = plan(args.trials, objects, hands, args.seed)
+    except ValueError as exc:
+        print(f"eyegrasp collect: {exc}", file=sys.stderr)
+        return 2
+    from eyegrasp.config import load_config
+    from orchestrator.options import orchestrator_options
+
+    opts = orchestrator_options(load_config(args.config))
+    topts = TrialOptions(machine=opts.machine(), reset_timeout=opts.reset_timeout,
+                         judge_timeout=opts.judge_timeout)
+    out = Path(args.out)
+    try:
+        stats = collect(out, specs, workers=args.workers, config=args.config, topts=topts,
+                        shard_size=args.shard_size, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print(f"eyegrasp collect: interrupted; {out} holds every flushed shard; rerun the "
+              "same command to resume", file=sys.stderr)
+        return 130
+    print(json.dumps(stats, indent=2))
+    return 0
