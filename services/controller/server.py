@@ -64,6 +64,13 @@ def metrics_to_proto(m: Metrics) -> pb.Metrics:
     return pb.Metrics(max_error=m.max_error, rms_error=m.rms_error, held_time=m.held_time, bounded=m.bounded)
 
 
+def _point(p) -> pb.SweepPoint:  # type: ignore[no-untyped-def]
+    out = pb.SweepPoint(tau_s=p.tau_s, linear_stable=bool(p.linear_stable), floquet_radius=p.floquet_radius or 0.0)
+    if p.metrics is not None:
+        out.metrics.CopyFrom(metrics_to_proto(p.metrics))
+    return out
+
+
 @dataclass
 class ControllerOptions:
     """[services.controller.options]"""
@@ -147,10 +154,7 @@ class ControllerServicer(pb_grpc.ControllerServiceServicer):
                               check_linear=request.check_linear if request.HasField("check_linear") else True)
         return pb.ToleranceSweepResponse(
             tolerable_tau_s=tol.tolerable_tau_s, design_id=design_id,
-            points=[pb.SweepPoint(tau_s=p.tau_s, metrics=metrics_to_proto(p.metrics),
-                                  linear_stable=bool(p.linear_stable) if p.linear_stable is not None else p.metrics.bounded,
-                                  floquet_radius=p.floquet_radius or 0.0)
-                    for p in tol.points])
+            points=[_point(p) for p in tol.points])
 
     def Step(self, request_iterator: Iterator[pb.StepRequest], context) -> Iterator[pb.StepResponse]:  # type: ignore[no-untyped-def]
         tracker = None

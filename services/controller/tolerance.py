@@ -25,7 +25,7 @@ from services.controller.plant import Delays, linearize
 @dataclass
 class SweepPoint:
     tau_s: float
-    metrics: Metrics
+    metrics: Metrics | None  # None: only the linearised loop was checked at this tau_s
     linear_stable: bool | None = None
     floquet_radius: float | None = None
 
@@ -60,11 +60,27 @@ def linear_decay_rate(tracker, delays: Delays, duration: float = 2.0, substeps: 
     return float((b / a) ** (1.0 / dt))
 
 
+def _bisect(ok: Callable[[float], bool], lo: float, hi: float, tolerance: float) -> float:
+    """Largest x in [lo, hi] with ok(x), given ok(lo) and not ok(hi), to ``tolerance``."""
+    while hi - lo > tolerance:
+        mid = 0.5 * (lo + hi)
+        if ok(mid):
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
 def tolerable_tau_s(make_tracker: Callable[[], object], tau_i: float, tau_o: float, ref: int = 1,
                     duration: float = 10.0, *, max_tau_s: float = 0.05, tolerance: float = 1e-5,
                     coriolis: str = "paper", saturate: bool = False, substeps: int = 100,
                     check_linear: bool = False, on_point: Callable[[SweepPoint], None] | None = None) -> Tolerance:
-    """Bisection on tau_s in [0, max_tau_s] for the bounded/unbounded boundary (assumed single)."""
+    """Largest tau_s in [0, max_tau_s] with the nonlinear loop bounded (and, with
+    ``check_linear``, the linearised loop stable), each boundary assumed single.
+
+    With ``check_linear`` the cheap linear limit L is bisected first (Floquet radius, ~30 ms
+    a point); the nonlinear loop is then run at L and only bisected on [0, L] if it is not
+    bounded there: the result is min(linear limit, nonlinear limit) either way."""
     for name, v in (("max_tau_s", max_tau_s), ("tolerance", tolerance)):
         if not (math.isfinite(v) and v > 0):
             raise InvalidArgument(f"{name} must be > 0 s, got {v!r}")
@@ -73,30 +89,44 @@ def tolerable_tau_s(make_tracker: Callable[[], object], tau_i: float, tau_o: flo
     tracker = make_tracker()
     points: list[SweepPoint] = []
 
-    def run(ts: float) -> bool:
-        d = Delays(tau_i, tau_o, ts)
-        res = simulate(tracker, d, ref, duration, coriolis=coriolis, saturate=saturate, substeps=substeps)
-        rho = linear_spectral_radius(tracker, d, substeps=substeps) if check_linear else None
-        lin = (rho < 1.0) if rho is not None else None
-        p = SweepPoint(ts, res.metrics, lin, rho)
+    def add(p: SweepPoint) -> None:
         points.append(p)
         if on_point:
             on_point(p)
-        return res.metrics.bounded and lin is not False
 
-    if not run(0.0):
-        return Tolerance(0.0, False, False, points)
-    if run(max_tau_s):
-        return Tolerance(max_tau_s, True, True, points)
-    lo, hi = 0.0, max_tau_s
-    while hi - lo > tolerance:
-        mid = 0.5 * (lo + hi)
-        if run(mid):
-            lo = mid
-        else:
-            hi = mid
-    points.sort(key=lambda p: p.tau_s)
-    return Tolerance(lo, True, False, points)
+    def lin_ok(ts: float) -> bool:
+        rho = linear_spectral_radius(tracker, Delays(tau_i, tau_o, ts), substeps=substeps)
+        add(SweepPoint(ts, None, rho < 1.0, rho))
+        return rho < 1.0
+
+    def nl_ok(ts: float) -> bool:
+        res = simulate(tracker, Delays(tau_i, tau_o, ts), ref, duration, coriolis=coriolis, saturate=saturate,
+                       substeps=substeps)
+        add(SweepPoint(ts, res.metrics))
+        return res.metrics.bounded
+
+    top = max_tau_s
+    if check_linear:
+        if not lin_ok(0.0):
+            return Tolerance(0.0, False, False, _merge(points))
+        top = max_tau_s if lin_ok(max_tau_s) else _bisect(lin_ok, 0.0, max_tau_s, tolerance)
+    if not nl_ok(0.0):
+        return Tolerance(0.0, False, False, _merge(points))
+    if nl_ok(top):
+        return Tolerance(top, True, top == max_tau_s, _merge(points))
+    return Tolerance(_bisect(nl_ok, 0.0, top, tolerance), True, False, _merge(points))
+
+
+def _merge(points: list[SweepPoint]) -> list[SweepPoint]:
+    """One point per tau_s (linear and nonlinear results joined), sorted."""
+    by: dict[float, SweepPoint] = {}
+    for p in points:
+        q = by.setdefault(p.tau_s, SweepPoint(p.tau_s, None))
+        if p.metrics is not None:
+            q.metrics = p.metrics
+        if p.floquet_radius is not None:
+            q.floquet_radius, q.linear_stable = p.floquet_radius, p.linear_stable
+    return [by[k] for k in sorted(by)]
 
 
 def linear_spectral_radius(tracker, delays: Delays, substeps: int = 100) -> float:  # type: ignore[no-untyped-def]
