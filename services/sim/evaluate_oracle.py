@@ -64,7 +64,7 @@ def pick_and_place(world, plan) -> dict:
     world.movel(plan.T_place, speed=0.15)
     world.gripper(release, speed=0.5)
     world.movel(plan.T_place_above, speed=0.25)
-    world.step(0.4)
+    world.step(0.8)
     return {"holding_after_lift": held, "failed_stage": failed}
 
 

@@ -396,7 +396,7 @@ def scene_xml(hand: str, objects: Sequence[SceneObjectSpec], *,
     <default class="finger"><geom contype="4" conaffinity="9" group="3" density="900" priority="1" {_PAD}/></default>
     <default class="object"><geom contype="8" conaffinity="15" group="1" {_PAD}/></default>
     <default class="object_soft"><geom contype="8" conaffinity="15" group="1" condim="4" friction="1 0.005 0.0001" solref="{soft} 1" solimp="0.9 0.97 0.004 0.5 2"/></default>
-    <default class="static"><geom contype="1" conaffinity="14" group="1"/></default>
+    <default class="static"><geom contype="1" conaffinity="14" group="1" condim="6" friction="1 0.005 0.001"/></default>
     <default class="arm_joint"><joint axis="0 0 1" armature="0.1" damping="1"/></default>
     <default class="finger_joint"><joint axis="0 1 0" stiffness="{FIVE_FINGER_STIFFNESS}" springref="0" damping="0.02" armature="0.0005"/></default>
     <default class="arm_servo"><position dampratio="1" forcelimited="true"/></default>

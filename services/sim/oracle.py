@@ -114,7 +114,7 @@ def _candidates(world, name: str, hand: str) -> tuple[str, list[tuple[np.ndarray
         if cls == common_pb2.OBJECT_CLASS_BOWL:
             # fingers closed (outer faces 66 mm apart) down next to the floor, then opened
             floor_top = table + 0.013
-            tip_clear = 0.009
+            tip_clear = 0.006
             p = np.array([T_obj[0, 3], T_obj[1, 3], floor_top + tip_clear + s.pad_length / 2])
             for yaw in np.linspace(0, math.pi, 6, endpoint=False):
                 R = _frame(down, _rz(yaw) @ radial)
