@@ -1,0 +1,102 @@
+"""Series bookkeeping: specs, oracle fallback, tables, run folder files."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+from orch_grpc_fakes import FakeServers
+
+from orchestrator.cell import TrialSpec
+from orchestrator.grpc_cell import GrpcCell
+from orchestrator.series import (RunFolder, SeriesReport, aggregate, paper_tables, plot,
+                                 run_series, series_specs, with_fallback, write_summary)
+from orchestrator.trial import CSV_FIELDS, TrialOptions, TrialResult
+
+
+def result(spec: TrialSpec, grasp: bool, place: bool, final: str = "done") -> TrialResult:
+    return TrialResult(spec=spec, final_state=final, failed_state="" if final == "done" else "lift",
+                       reason="", grasp_success=grasp, place_success=place, judged=True,
+                       max_lift=0.15 if grasp else 0.0, source="x", grasp=np.zeros(6),
+                       grasp_tcp=None, cloud=None, object_pose=None, arm_stopped=None, wall=1.0,
+                       call_time=0.9, snapshot=np.zeros((4, 5, 3), np.uint8))
+
+
+def test_series_specs_cycle_and_per_cell() -> None:
+    s = series_specs(20, ["bottle", "bowl", "ball"], ["five_finger", "two_finger"], ["cnn"], 5)
+    assert len(s) == 20 and [x.seed for x in s] == list(range(5, 25))
+    assert [x.object for x in s[:4]] == ["bottle", "bowl", "ball", "bottle"]
+    assert [x.hand for x in s[:7]] == ["five_finger"] * 3 + ["two_finger"] * 3 + ["five_finger"]
+    p = series_specs(2, ["ball", "doll"], ["two_finger"], ["oracle", "obb"], 0, per_cell=True)
+    assert len(p) == 8 and {(x.object, x.model) for x in p} == {
+        ("ball", "oracle"), ("doll", "oracle"), ("ball", "obb"), ("doll", "obb")}
+    assert len({x.seed for x in p}) == 8
+
+
+def test_fallback_to_the_oracle_is_loud_and_exact() -> None:
+    specs = series_specs(4, ["bottle", "ball"], ["two_finger"], ["min_pnet"], 0)
+    notes: list[str] = []
+    served = {("min_pnet", "bottle", "two_finger"), ("cnn", "ball", "two_finger")}
+    out = with_fallback(specs, served, notes)
+    assert [s.model for s in out] == ["min_pnet", "oracle", "min_pnet", "oracle"]
+    assert len(notes) == 1 and "ball" in notes[0] and "ORACLE" in notes[0]
+    notes2: list[str] = []
+    dflt = series_specs(2, ["ball", "bowl"], ["two_finger"], ["default"], 0)
+    assert [s.model for s in with_fallback(dflt, served, notes2)] == ["default", "oracle"]
+    notes3: list[str] = []
+    assert {s.model for s in with_fallback(specs, None, notes3)} == {"oracle"}
+    assert "did not answer" in notes3[0]
+
+
+def test_aggregate_and_tables() -> None:
+    rs = [result(TrialSpec(i, i, "ball", "two_finger", "min_pnet"), i < 3, i < 2) for i in range(4)]
+    rs += [result(TrialSpec(9, 9, "doll", "two_finger", "cnn"), False, False, "fault")]
+    rows = aggregate(rs)
+    ball = next(r for r in rows if r["object"] == "ball")
+    assert (ball["trials"], ball["grasp_success"], ball["place_success"]) == (4, 3, 2)
+    assert ball["grasp_rate"] == 0.75 and not ball["unseen"]
+    doll = next(r for r in rows if r["object"] == "doll")
+    assert doll["unseen"] and doll["faults"] == 1 and doll["class"] == "ball"
+    text = paper_tables(rows)
+    assert "| 2-Fin Min-PNet ball | 4 | 75.00% | 50.00% | 0 |" in text
+    assert "Table 6" in text and "| 2-Fin CNN doll | 1 | 0.00% | 0.00% | 1 |" in text
+
+
+def test_run_folder_is_complete_after_every_trial(tmp_path: Path) -> None:
+    folder = RunFolder(tmp_path, images=True)
+    for i in range(3):
+        folder.add(result(TrialSpec(i, i, "bowl", "five_finger", "cnn"), True, i != 1))
+        rows = list(csv.DictReader((tmp_path / "trials.csv").open()))
+        assert len(rows) == i + 1 and list(rows[0]) == CSV_FIELDS
+    assert len(list((tmp_path / "images").glob("*.png"))) == 3
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+    rep = SeriesReport(results=[result(TrialSpec(0, 0, "ball", "two_finger", "obb"), True, False)],
+                       notes=["a note"])
+    text = write_summary(tmp_path, rep, "title")
+    assert "grasp 1/1 (100.00%), place 0/1 (0.00%)" in text and "NOTE: a note" in text
+    plot(aggregate(rep.results), tmp_path / "success.png")
+    assert (tmp_path / "success.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_run_series_over_grpc_records_each_trial(tmp_path: Path) -> None:
+    fs = FakeServers()
+    cell = GrpcCell(fs.channels())
+    try:
+        specs = series_specs(3, ["ball"], ["two_finger"], ["oracle"], 0)
+        rep = run_series(specs, cell, TrialOptions(snapshot=True), RunFolder(tmp_path, True),
+                         progress=False)
+    finally:
+        cell.close()
+        fs.stop()
+    assert [r.final_state for r in rep.results] == ["done"] * 3 and not rep.aborted
+    assert len(list(csv.DictReader((tmp_path / "trials.csv").open()))) == 3
+
+
+@pytest.mark.parametrize("bad", [{"object": "cup"}, {"hand": "three"}, {"model": "vgn"},
+                                 {"seed": -1}])
+def test_trial_spec_rejects_bad_values(bad: dict) -> None:
+    kw = {"index": 0, "seed": 0, "object": "ball", "hand": "two_finger", **bad}
+    with pytest.raises(ValueError):
+        TrialSpec(**kw)
