@@ -93,6 +93,16 @@ def reproduce(out: Path, *, quick: bool = False) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     _progress(f"plant integrator: {_kernel.reason()}", t0)
 
+    # tolerance jobs (steps 4-5) run on a 2-process pool while this process does steps 1-3
+    from concurrent.futures import ProcessPoolExecutor
+
+    qcs = [1e4, 1e6, 1e8, 1e10, 1e12] if quick else [1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12]
+    names = ("paper", "compensated")
+    jobs = [(DEFAULT_QC, DEFAULT_QO, name, ref, 10.0, 2 * T, 2e-5) for ref in (1, 2) for name in names]
+    jobs += [(qc, DEFAULT_QO, name, 1, 5.0, 5 * T, 1e-4) for qc in qcs for name in names]
+    pool = ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1))
+    futs = [pool.submit(_tol_job, j) for j in jobs]
+
     # 1. OKID + ERA (Figure 15)
     ident = okid.identify(T=T)
     errs, tt, y_nl, y_id = okid.output_errors(ident, (0.1, 0.2, 0.3, 1.0), seed=1, return_traces=True)
@@ -157,22 +167,13 @@ def reproduce(out: Path, *, quick: bool = False) -> dict:
     os.replace(out / "table1.csv.tmp", out / "table1.csv")
 
     # 4. tolerable tau_s (bounded on the nonlinear plant and linearised loop stable) and
-    # 5. its sweep against Qc/Rc (Type 1, 5 s runs, 0.01T resolution), on a 2-process pool
-    from concurrent.futures import ProcessPoolExecutor
-
-    qcs = [1e4, 1e6, 1e8, 1e10, 1e12] if quick else [1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12]
-    jobs = [(DEFAULT_QC, DEFAULT_QO, name, ref, 10.0, 2 * T, 2e-5) for ref in (1, 2) for name in makers]
-    jobs += [(qc, DEFAULT_QO, name, 1, 5.0, 5 * T, 1e-4) for qc in qcs for name in makers]
-    jobs.append(("identified",))
-    with ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1)) as pool:
-        futs = [pool.submit(_tol_job, j) for j in jobs[:-1]]
+    # 5. its sweep against Qc/Rc (Type 1, 5 s runs, 0.01T resolution)
+    try:
         r_id = tolerable_tau_s(lambda: PaperTracker(d_id), TAU_I, TAU_O, 1, 10.0, max_tau_s=2 * T, tolerance=2e-5,
                                check_linear=True)
-        vals = []
-        for i, f in enumerate(futs):
-            vals.append(f.result())
-            if i == 3:
-                _progress("tolerable delays at the default weights done", t0)
+        vals = [f.result() for f in futs]
+    finally:
+        pool.shutdown(cancel_futures=True)
     tol = {(ref, name): vals[i] for i, (ref, name) in enumerate((r, n) for r in (1, 2) for n in makers)}
     _progress("tolerable delays: " + ", ".join(f"Type {k[0]} {k[1]} {v / T:.4f}T" for k, v in tol.items()), t0)
     sweep = []
