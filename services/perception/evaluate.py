@@ -95,8 +95,9 @@ def evaluate(sim_address: str, scenes: int, detectors: list[str], depth_noise: b
 
             dets_by_name[name] = OnnxYoloDetector(onnx_model)
     params = PerceptionOptions().cloud_params()
-    stats: dict[str, dict[str, Any]] = {n: {"tp": 0, "tp_cls": 0, "dets": 0, "iou": [], "time": [],
-                 "per_class": {}} for n in dets_by_name}
+    stats: dict[str, dict[str, Any]] = {n: {"tp": 0, "tp_cls": 0, "dets": 0, "iou": [],
+                                            "time": [], "per_class": {}, "per_catalogue": {}}
+                                        for n in dets_by_name}
     n_truth = 0
     per_class_truth: dict[str, int] = {}
     cloud_ok, cloud_n = 0, 0
@@ -110,7 +111,8 @@ def evaluate(sim_address: str, scenes: int, detectors: list[str], depth_noise: b
     rng = np.random.default_rng(seed0)
     with csv_path.open("w", newline="") as fcsv:
         wr = csv.writer(fcsv)
-        wr.writerow(["scene", "detector", "truth_class", "det_class", "iou", "score", "matched"])
+        wr.writerow(["scene", "detector", "catalogue", "truth_class", "det_class", "iou", "score",
+                     "matched"])
         for k in range(scenes):
             seed = seed0 + k
             nd = int(rng.integers(0, 3))
@@ -173,14 +175,19 @@ def evaluate(sim_address: str, scenes: int, detectors: list[str], depth_noise: b
                     pc[0] += 1
                     pc[1] += ok
                     matched_t.add(j)
-                    wr.writerow([seed, name, truth[j].object_class, dets[i].object_class,
-                                 f"{iou:.3f}", f"{dets[i].score:.3f}", 1])
+                    cat = s["per_catalogue"].setdefault(truth[j].label, [0, 0, 0])
+                    cat[1] += 1
+                    cat[2] += ok
+                    wr.writerow([seed, name, truth[j].label, truth[j].object_class,
+                                 dets[i].object_class, f"{iou:.3f}", f"{dets[i].score:.3f}", 1])
                 for j, t in enumerate(truth):
+                    s["per_catalogue"].setdefault(t.label, [0, 0, 0])[0] += 1
                     if j not in matched_t:
-                        wr.writerow([seed, name, t.object_class, "", "", "", 0])
+                        wr.writerow([seed, name, t.label, t.object_class, "", "", "", 0])
                 for i, d in enumerate(dets):
                     if i not in {a for a, _, _ in m}:
-                        wr.writerow([seed, name, "", d.object_class, "", f"{d.score:.3f}", 0])
+                        wr.writerow([seed, name, "", "", d.object_class, "", f"{d.score:.3f}",
+                                     0])
     summary: dict[str, Any] = {
         "scenes": scenes, "depth_noise": depth_noise, "truth_objects": n_truth,
         "truth_per_class": per_class_truth, "min_pixels": min_pixels, "csv": str(csv_path),
@@ -203,6 +210,10 @@ def evaluate(sim_address: str, scenes: int, detectors: list[str], depth_noise: b
             "mean_iou": float(np.mean(s["iou"])) if s["iou"] else 0.0,
             "class_recall": {c: v[1] / max(1, per_class_truth.get(c, 0))
                              for c, v in s["per_class"].items()},
+            # per catalogue object: [visible, box found, class right]
+            "per_catalogue": {c: {"n": v[0], "found": v[1] / max(1, v[0]),
+                                  "class_ok": v[2] / max(1, v[0])}
+                              for c, v in sorted(s["per_catalogue"].items())},
             "time_p50_ms": float(np.percentile(s["time"], 50) * 1e3),
             "detections": s["dets"],
         }
