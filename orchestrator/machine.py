@@ -123,6 +123,9 @@ class MachineOptions:
     min_clearance: float = 0.005  # TCP above the table at the grasp, m
     close_force: float = 0.0  # fraction of max grip force; 0 = the grasp source's / default
     stop_timeout: float = 3.0  # deadline of the Stop issued on FAULT, s
+    # A grasp motion the hand's contact with the object stops short of its target is
+    # still a grasp when every joint is within this of the target, rad.
+    grasp_tolerance: float = 0.05
 
     def __post_init__(self) -> None:
         missing = [s.name for s in _ACTIVE if s not in self.timeouts]
@@ -131,7 +134,7 @@ class MachineOptions:
         bad = {s.name: v for s, v in self.timeouts.items() if not (v > 0 and np.isfinite(v))}
         if bad:
             raise ValueError(f"timeouts must be finite and > 0 s, got {bad}")
-        for name in ("backoff", "lift", "retreat", "stop_timeout"):
+        for name in ("backoff", "lift", "retreat", "stop_timeout", "grasp_tolerance"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if not 0.0 <= self.close_force <= 1.0:
@@ -398,6 +401,11 @@ class Machine:
             if err.code == "INVALID_ARGUMENT":
                 raise Fail(f"arm refused the grasp pose: {err.message}") from err
             raise
+        if not m.reached and np.all(np.isfinite(m.q)):
+            short = float(np.abs(m.q - self.targets.grasp).max())
+            if short <= self.options.grasp_tolerance:  # stopped by contact: close anyway
+                self.q = m.q
+                return
         self._motion(m, "grasp pose", task=True)
 
     def _close(self) -> Generator[Call[Any], Any, None]:

@@ -300,9 +300,19 @@ def test_grasp_outside_workspace_fails() -> None:
 
 def test_grasp_pose_not_reached_is_a_task_failure() -> None:
     cell, m = make()
-    cell.on(State.GRASP, "move_j", value=Motion(False, "contact", 0.4, GRASP_Q))
+    far = GRASP_Q + np.array([0, 0, 0.2, 0, 0, 0])
+    cell.on(State.GRASP, "move_j", value=Motion(False, "blocked (contact?)", 0.4, far))
     out = m.run()
     assert out.final is State.FAILED and out.failed_state is State.GRASP
+    assert "blocked" in out.reason
+
+
+def test_grasp_stopped_by_contact_close_to_the_target_goes_on() -> None:
+    cell, m = make()
+    near = GRASP_Q + np.array([0, 0, 0.02, 0, 0, 0])
+    cell.on(State.GRASP, "move_j", value=Motion(False, "blocked (contact?)", 0.4, near))
+    out = m.run()
+    assert out.completed and "gripper_close" in cell.methods()
 
 
 @pytest.mark.parametrize("state", [State.APPROACH, State.GRASP])
