@@ -13,7 +13,8 @@ Pipelines measured in the same run on the same frames:
 
 Frames: exact analytic tabletop scenes (bottle, bowl, ball; ``synthetic.py``) with
 D435-like depth noise (RMS = Z^2 * 0.08 / (f * 0.05 m)), so the numbers do not depend
-on the simulator. ``python -m benchmarks perception [--quick]``.
+on the simulator. Wall time and the thread's CPU time (``time.thread_time``) are both
+reported: on a shared machine the wall time includes waiting for a core. ``python -m benchmarks perception [--quick]``.
 """
 
 from __future__ import annotations
@@ -92,6 +93,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "baseline/open3d": lambda f, b, r: open3d_baseline(f, b, 3000, r),
     }
     times: dict[tuple[str, str], list[float]] = {}
+    cpu: dict[tuple[str, str], list[float]] = {}
     centroids: dict[str, list[np.ndarray]] = {k: [] for k in pipelines}
     for cls, f, box in data:
         for name, fn in pipelines.items():
@@ -100,31 +102,43 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             assert xyz.shape == (3000, 3)
             centroids[name].append(xyz.mean(axis=0))
             for _ in range(reps):
+                c0 = time.thread_time()
                 t0 = time.perf_counter()
                 fn(f, box, rng)
                 times.setdefault((name, cls), []).append(time.perf_counter() - t0)
+                cpu.setdefault((name, cls), []).append(time.thread_time() - c0)
     rows = []
     for name in pipelines:
         all_t: list[float] = []
+        all_c: list[float] = []
         for cls in ("bottle", "bowl", "ball"):
             t = times[(name, cls)]
             all_t += t
+            all_c += cpu[(name, cls)]
             s = stats_ms(t)
             rows.append({"pipeline": name, "class": cls, "p50_ms": s["p50_ms"],
-                         "p95_ms": s["p95_ms"], "n": s["n"]})
+                         "p95_ms": s["p95_ms"],
+                         "cpu_p50_ms": stats_ms(cpu[(name, cls)])["p50_ms"], "n": s["n"]})
         s = stats_ms(all_t)
+        sc = stats_ms(all_c)
         dc = np.linalg.norm(np.array(centroids[name]) - np.array(centroids["ours/organized"]),
                             axis=1).max()
         rows.append({"pipeline": name, "class": "all", "p50_ms": s["p50_ms"],
-                     "p95_ms": s["p95_ms"], "n": s["n"],
+                     "p95_ms": s["p95_ms"], "cpu_p50_ms": sc["p50_ms"],
+                     "cpu_p95_ms": sc["p95_ms"], "n": s["n"],
                      "centroid_vs_ours_mm": float(dc * 1e3)})
     p50 = {r["pipeline"]: r["p50_ms"] for r in rows if r["class"] == "all"}
+    cpu50 = {r["pipeline"]: r["cpu_p50_ms"] for r in rows if r["class"] == "all"}
     return {
         "rows": rows,
         "target_p50_ms": 15.0,
         "ours_p50_ms": p50["ours/organized"],
         "baseline_p50_ms": p50["baseline/open3d"],
         "speedup_vs_baseline": p50["baseline/open3d"] / p50["ours/organized"],
+        # CPU time of the one thread: what the pipeline costs without the waits for
+        # the cores that other processes on a shared machine cause
+        "ours_cpu_p50_ms": cpu50["ours/organized"],
+        "baseline_cpu_p50_ms": cpu50["baseline/open3d"],
         "frame": "640x480, D435-like noise, one object per frame",
         "threads": 1,
         # other work on the machine inflates every number alike: recorded for context

@@ -248,8 +248,8 @@ def remove_outliers_organized(points: np.ndarray, u: np.ndarray, v: np.ndarray,
         b = (slice(dy, h), slice(max(0, dx), w - max(0, -dx)))
         diff = G[a] - G[b]
         d = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
-        ok = ~np.isnan(d)
-        d = np.where(ok, d, 0.0)
+        ok = d == d  # not NaN: both pixels hold a point
+        np.nan_to_num(d, copy=False)
         acc[a] += d
         acc[b] += d
         cnt[a] += ok
