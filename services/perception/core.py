@@ -66,7 +66,8 @@ class Perception:
         self._token = secrets.token_hex(3)   # ids stay unique across restarts
 
     def capture(self, object_class: str | None = None, num_points: int | None = None,
-                seed: int | None = None, publish: bool = True) -> CaptureResult:
+                seed: int | None = None, publish: bool = True,
+                object_name: str = "") -> CaptureResult:
         if object_class is not None and object_class not in CLASSES:
             raise InvalidArgument(f"object class must be one of {CLASSES}, got {object_class!r}")
         if num_points is not None and not 0 < num_points <= 640 * 480:
@@ -84,7 +85,14 @@ class Perception:
                     params = replace(params, chop=ws)
             detections = self.detector.detect(frame)
             wanted = [d for d in detections
-                      if object_class is None or d.object_class == object_class]
+                      if (object_class is None or d.object_class == object_class)
+                      and (not object_name or d.name == object_name)]
+            if not wanted and object_name:
+                names = sorted(d.name for d in detections if d.name)
+                raise FailedPrecondition(
+                    f"no detection of object {object_name!r}"
+                    + (f" of class {object_class}" if object_class else "")
+                    + f" by {self.detector.name} (named detections: {names or 'none'})")
             if not wanted:
                 seen = sorted({d.object_class for d in detections})
                 raise FailedPrecondition(

@@ -44,7 +44,8 @@ class PerceptionServicer(perception_pb2_grpc.PerceptionServiceServicer):
         seed = request.seed if request.HasField("seed") else None
         try:
             res = self.engine.capture(cls, request.num_points or None, seed,
-                                      publish=not request.no_publish)
+                                      publish=not request.no_publish,
+                                      object_name=request.object_name)
         except Unavailable:
             self.health.set_serving(False)
             raise

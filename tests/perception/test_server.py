@@ -160,3 +160,16 @@ def test_skipped_detection_is_reported() -> None:
         assert xyz[:, 0].max() <= 0.5 + 1e-6
     finally:
         s.close()
+
+
+def test_object_name_filter() -> None:
+    s = Served(cell_config({"fake_objects": 3}, zenoh=False))
+    try:
+        resp = s.stub.Capture(perception_pb2.CaptureRequest(object_name="obj2"), timeout=20)
+        assert [o.detection.object_name for o in resp.objects] == ["obj2"]
+        with pytest.raises(grpc.RpcError) as e:
+            s.stub.Capture(perception_pb2.CaptureRequest(object_name="target"), timeout=20)
+        assert e.value.code() == grpc.StatusCode.FAILED_PRECONDITION
+        assert "no detection of object 'target'" in e.value.details()
+    finally:
+        s.close()
