@@ -227,6 +227,8 @@ class GrpcCell:
 
     def capture(self, object_class: str, *, timeout: float):  # noqa: ANN201
         req = perception_pb2.CaptureRequest(object_class=CLASS_TO_PROTO[object_class])
+        if self.sim is not None:  # the sim names the trial's object: never a distractor
+            req.object_name = "target"
         return self._start("perception.Capture", self.perception.Capture, req, timeout,
                            _cloud("perception.Capture", object_class))
 
