@@ -84,7 +84,8 @@ class ZenohCloudPublisher:
     """Publishes each capture's clouds; ``lookup`` serves the queryable."""
 
     def __init__(self, session: Any, cell: str, ros2_key: str = "",
-                 lookup: Callable[[str], ObjectCloudResult] | None = None) -> None:
+                 lookup: Callable[[str], ObjectCloudResult] | None = None,
+                 shared_memory: bool = False) -> None:
         import zenoh
 
         from eyegrasp.zenoh_session import key, key_pattern
@@ -105,13 +106,31 @@ class ZenohCloudPublisher:
             self.queryable = session.declare_queryable(
                 key_pattern(cell, "perception", "cloud", "*"), self._on_query)
         self.published = 0
+        # With shared memory on, payloads are written straight into a zenoh ShmProvider
+        # buffer (benchmarks/zenoh.py: the fastest path between processes on one host;
+        # zenoh copies it for remote subscribers).
+        self._shm: Any = None
+        if shared_memory:
+            try:
+                self._shm = zenoh.shm.ShmProvider.default_backend(8 << 20)
+                self._policy = zenoh.shm.BlockOn(zenoh.shm.GarbageCollect())
+            except Exception:  # no SHM on this platform: plain bytes
+                log.warning("zenoh shared memory unavailable; publishing plain bytes")
+                self._shm = None
+
+    def _buf(self, payload: bytes) -> Any:
+        if self._shm is None:
+            return payload
+        b = self._shm.alloc(len(payload), policy=self._policy)
+        b[:] = payload
+        return b
 
     def __call__(self, objects: list[ObjectCloudResult]) -> None:
         for o in objects:
             payload = object_cloud_to_proto(o).SerializeToString()
-            self.session.put(f"{self.prefix}/{o.cloud_id}", payload,
+            self.session.put(f"{self.prefix}/{o.cloud_id}", self._buf(payload),
                              congestion_control=self._block)
-            self.latest.put(payload)
+            self.latest.put(self._buf(payload))
             self._last = payload
             if self.ros is not None:
                 self.ros.put(pointcloud2_cdr(o.xyz, "base", o.stamp))
