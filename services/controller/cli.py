@@ -35,7 +35,8 @@ def _tol_job(job: tuple) -> float:
     from services.controller.tolerance import tolerable_tau_s
 
     limit_threads(1)
-    qc, qo, name, ref, duration, max_tau_s, tolerance = job
+    qc, qo, name, ref, duration, max_tau_s, tolerance, *extra = job
+    kw = extra[0] if extra else {}
     A, B, C = linearize()
     lin = ContinuousModel(A, B, C)
     try:
@@ -43,8 +44,9 @@ def _tol_job(job: tuple) -> float:
     except ValueError:
         return float("nan")
     mk = (lambda: PaperTracker(d)) if name == "paper" else (lambda: DelayCompensatingTracker(d, TAU_I, TAU_O))
+    kw = {"check_linear": True, **kw}
     return tolerable_tau_s(mk, TAU_I, TAU_O, ref, duration, max_tau_s=max_tau_s, tolerance=tolerance,
-                           check_linear=True).tolerable_tau_s
+                           **kw).tolerable_tau_s
 
 
 def _progress(msg: str, t0: float) -> None:
@@ -100,6 +102,12 @@ def reproduce(out: Path, *, quick: bool = False) -> dict:
     names = ("paper", "compensated")
     jobs = [(DEFAULT_QC, DEFAULT_QO, name, ref, 10.0, 2 * T, 2e-5) for ref in (1, 2) for name in names]
     jobs += [(qc, DEFAULT_QO, name, 1, 5.0, 5 * T, 1e-4) for qc in qcs for name in names]
+    # nonlinear-only limits (bounded within pi/2 for 5 s; the linear check would bind at 0.123T / 0.879T)
+    variants = {"printed Coriolis (default plant)": {"check_linear": False},
+                "UR5 torque limit 150 N m": {"saturate": True, "check_linear": False},
+                "energy-conserving Coriolis": {"coriolis": "energy", "check_linear": False}}
+    jobs += [(DEFAULT_QC, DEFAULT_QO, name, ref, 5.0, 3 * T, 1e-4, kw) for kw in variants.values()
+             for ref in (1, 2) for name in names]
     pool = ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1))
     futs = [pool.submit(_tol_job, j) for j in jobs]
 
@@ -181,6 +189,12 @@ def reproduce(out: Path, *, quick: bool = False) -> dict:
         p_, c_ = vals[4 + 2 * i], vals[5 + 2 * i]
         sweep.append(dict(qc_over_rc=qc, paper_T=p_ / T, compensated_T=c_ / T))
         _progress(f"sweep Qc/Rc = {qc:g}: paper {p_ / T:.3f}T, compensated {c_ / T:.3f}T", t0)
+    base = 4 + 2 * len(qcs)
+    var_md = ["| variant | reference | paper design | delay-compensating |", "|---|---|---|---|"]
+    for vi, vname in enumerate(variants):
+        for ri, ref in enumerate((1, 2)):
+            p_, c_ = vals[base + 4 * vi + 2 * ri], vals[base + 4 * vi + 2 * ri + 1]
+            var_md.append(f"| {vname} | Type {ref} | {p_ / T:.3f}T | {c_ / T:.3f}T |")
     with open(out / "tolerance_sweep.csv.tmp", "w", newline="") as f:
         wr = csv.DictWriter(f, fieldnames=list(sweep[0]))
         wr.writeheader()
@@ -211,7 +225,9 @@ def reproduce(out: Path, *, quick: bool = False) -> dict:
         p, c = tol[(ref, "paper")], tol[(ref, "compensated")]
         tol_md.append(f"| Type {ref} | {p / T:.4f}T | {c / T:.4f}T | {c / p if p > 0 else math.inf:.2f}x |")
     atomic_write_text(out / "table1.md", "# Table 1 analogue (tau_i = 0.5T, tau_o = 0.3T, T = 0.01 s)\n\n"
-                      + "\n".join(table) + "\n\n## Tolerable state delay\n\n" + "\n".join(tol_md) + "\n")
+                      + "\n".join(table) + "\n\n## Tolerable state delay\n\n" + "\n".join(tol_md)
+                      + "\n\n## Nonlinear-only limit (bounded within pi/2 rad for 5 s, no linear check), plant variants"
+                      + "\n\n" + "\n".join(var_md) + "\n")
     paper_ok = all(0.12 * T <= tol[(ref, "paper")] < 0.13 * T for ref in (1, 2))
     ratio = min(tol[(ref, "compensated")] / tol[(ref, "paper")] for ref in (1, 2))
     c4 = {(r["reference"], r["design"]): r for r in rows if r["case"] == 4}
