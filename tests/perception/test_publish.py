@@ -25,7 +25,7 @@ def test_pointcloud2_round_trip_and_layout() -> None:
 def test_ros2_key_receives_pointcloud2() -> None:
     from eyegrasp.zenoh_session import open_session, wait_for_matching
 
-    s = Served(cell_config({"ros2_key": "rt/eyegrasp/object_cloud"}))
+    s = Served(cell_config({"ros2_key": "eyegrasp/object_cloud"}))
     got: list[bytes] = []
     done = threading.Event()
     try:
@@ -34,8 +34,8 @@ def test_ros2_key_receives_pointcloud2() -> None:
                 got.append(sample.payload.to_bytes())
                 done.set()
 
-            sub = z.declare_subscriber("rt/eyegrasp/object_cloud", on_sample)
-            probe = s.ctx.zenoh().declare_publisher("rt/eyegrasp/object_cloud")
+            sub = z.declare_subscriber("eyegrasp/object_cloud", on_sample)
+            probe = s.ctx.zenoh().declare_publisher("eyegrasp/object_cloud")
             assert wait_for_matching(probe, 10.0)
             probe.undeclare()
             resp = s.stub.Capture(perception_pb2.CaptureRequest(seed=0), timeout=20)
