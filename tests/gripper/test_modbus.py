@@ -51,14 +51,15 @@ def robotiq():
 def test_robotiq_activation_and_close_bytes_are_the_manuals(robotiq) -> None:
     dev, b = robotiq
     b.connect()
-    # read status, reset (rACT 0), activate (rACT 1): Robotiq manual, section 4.7
-    assert dev.frames_in[0] == bytes.fromhex("090307d00003040e")
-    assert dev.frames_in[1] == bytes.fromhex("091003e80003060000000000007330")
-    assert dev.frames_in[2] == bytes.fromhex("091003e800030601000000000072e1")
-    n = len(dev.frames_in)
+    # connecting only reads the status (Robotiq manual example frame): nothing moves
+    assert dev.frames_in == [bytes.fromhex("090307d00003040e")]
     st = b.close(force=1.0, speed=1.0)
-    # first request after the status check: close, full speed and force
-    assert dev.frames_in[n + 1] == bytes.fromhex("091003e8000306090000ffffff4229")
+    writes = [f for f in dev.frames_in if f[1] == 0x10]
+    # the first command activates: reset (rACT 0), activate (rACT 1), then close at
+    # full speed and force - the manual's frames, byte for byte
+    assert writes[:3] == [bytes.fromhex("091003e80003060000000000007330"),
+                          bytes.fromhex("091003e800030601000000000072e1"),
+                          bytes.fromhex("091003e8000306090000ffffff4229")]
     assert st.position == 1.0 and not st.holding
     b.move_to(0.5, speed=0.5, force=0.25)
     writes = [f for f in dev.frames_in if f[1] == 0x10]
@@ -114,7 +115,9 @@ def test_xeg_homes_at_connect_and_sends_the_mapped_registers(xeg) -> None:
     dev, b = xeg
     b.connect()
     assert b.model_code == x.MODEL_CODE
-    assert (x.REG_RESET, [1]) in dev.m.writes  # it started un-homed
+    assert dev.m.writes == []  # connecting does not move it
+    b.move_to(0.0)
+    assert dev.m.writes[0] == (x.REG_RESET, [1])  # it started un-homed: homed first
     b.close(force=0.1, speed=0.5)  # force below the device minimum -> 40 %
     b.open(speed=1.0)
     writes = [f for f in dev.frames_in if f[1] == 0x10]
@@ -149,8 +152,9 @@ def test_urcap_lines() -> None:
     b = RobotiqUrcapBackend(hand_spec("robotiq2f85"), "127.0.0.1", dev.port, poll_period_s=0.003)
     try:
         b.connect()
-        assert dev.lines[:3] == ["GET STA", "SET ACT 0", "SET ACT 1"]
+        assert dev.lines == ["GET STA"]  # connecting moves nothing
         b.close(force=1.0, speed=1.0)
+        assert [ln for ln in dev.lines if ln.startswith("SET")][:2] == ["SET ACT 0", "SET ACT 1"]
         assert "SET POS 255 SPE 255 FOR 255 GTO 1" in dev.lines
         assert dev.handle("SET POS 300") == "?" and dev.handle("GET XYZ") == "?"
     finally:

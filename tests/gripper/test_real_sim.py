@@ -42,18 +42,7 @@ def sim_address():
         w.close()
 
 
-FIVE_FINGER_SIM_ISSUE = (
-    "services/sim (not gripper code): after the oracle's top-down ball grasp the sim's "
-    "five-finger hand still reports moving=True (tendon velocity > 0.05) and holding=False, "
-    "even with 2 s of extra Step; reported to the lead"
-)
-
-
-@pytest.mark.parametrize("hand", [
-    pytest.param("five_finger", marks=pytest.mark.xfail(reason=FIVE_FINGER_SIM_ISSUE,
-                                                        strict=False)),
-    "two_finger",
-])
+@pytest.mark.parametrize("hand", ["five_finger", "two_finger"])
 def test_real_sim_close_on_nothing_and_on_the_oracle_grasp(sim_address: str, hand: str) -> None:
     from services.sim.client import SimClient
 

@@ -19,7 +19,8 @@ Gripper input (read 3 registers at 0x07D0)::
 
 These are the frames of Robotiq's manual (e.g. close at full speed and force:
 ``09 10 03 E8 00 03 06 09 00 00 FF FF FF 42 29``); tests/gripper pins them byte for
-byte. Holding = gOBJ 1 or 2. Aperture = 85 mm * (1 - gPO / 255) (linear; the real
+byte. Holding = gOBJ 1 or 2. Activation (which cycles the fingers) is done on the first
+motion command when gSTA != 3, never at connect or from the health probe. Aperture = 85 mm * (1 - gPO / 255) (linear; the real
 fingers meet near gPO 227-230, so a calibrated map is a per-unit refinement).
 """
 
@@ -115,11 +116,11 @@ class Robotiq2F85Backend(GripperBackend):
         return decode_status(self._io(self.link.read_holding, STATUS, 3))
 
     def _connect(self) -> None:
+        # Only check that it answers: activation moves the fingers (a full open/close
+        # cycle), so it happens on the first motion command, never from a health probe.
         self.link.open()
         try:
-            s = self._status()
-            if s["gSTA"] != GSTA_ACTIVE:
-                self._activate()
+            self._status()
         except BaseException:
             self.link.close()
             raise

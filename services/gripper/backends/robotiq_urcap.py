@@ -96,8 +96,7 @@ class RobotiqUrcapBackend(GripperBackend):
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._sock, self._buf = sock, b""
         try:
-            if self._get("STA") != rq.GSTA_ACTIVE:
-                self._activate()
+            self._get("STA")  # answers; activation waits for the first motion command
         except BaseException:
             self._disconnect()
             raise

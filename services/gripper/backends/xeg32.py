@@ -19,7 +19,9 @@ here (the fake device imports them, so the tests follow).
                             bit0 ready (homed), bit1 moving, bit2 in position,
                             bit3 gripping (stopped on an object with force), bit4 alarm
 
-Open uses the plain move; Close and MoveTo the expert move with the force. Force
+Open uses the plain move; Close and MoveTo the expert move with the force. An un-homed
+gripper is reset (homed) on the first motion command, never at connect or from the
+health probe. Force
 fractions below the device minimum of 40 % are raised to 40 %. Holding = bit3.
 """
 
@@ -101,9 +103,7 @@ class Xeg32Backend(GripperBackend):
             if self.model_code != MODEL_CODE:
                 log.warning("%s: model register reads %d, expected %d (XEG-32); the register "
                             "map is unverified", self.link.where(), self.model_code, MODEL_CODE)
-            bits, _, _ = self._status()
-            if not bits & B_READY and not bits & B_ALARM:
-                self._home()
+            self._status()  # homing moves the jaws: it waits for the first motion command
         except BaseException:
             self.link.close()
             raise
