@@ -123,10 +123,21 @@ def _candidates(world, name: str, hand: str) -> tuple[str, list[tuple[np.ndarray
         # ball-like: top-down at the centre of mass height (pads centred on it), but keep
         # the fingertips 4 mm above the table
         zc = max(com[2], table + 0.004 + s.pad_length / 2)
+        if o.catalogue == "doll":
+            # the torso front to back (48 mm), pads between the arms and above the legs
+            zc = table + 0.044
         p = np.array([com[0], com[1], zc])
-        for yaw in np.linspace(0, math.pi, 8, endpoint=False):
-            R = _frame(down, _rz(yaw) @ radial)
-            cands.append((_T(R, p), down))
+        sx, sy = o.size[0], o.size[1]
+        if o.catalogue == "doll" or abs(sx - sy) > 0.002:
+            # close across the narrow horizontal axis (the doll: across its torso, x)
+            close_x = o.catalogue == "doll" or sx < sy
+            hint = T_obj[:3, 1] if close_x else T_obj[:3, 0]
+            yaws = (0.0, math.pi, 0.25, -0.25, math.pi + 0.25, math.pi - 0.25)
+            for yaw in yaws:
+                cands.append((_T(_frame(down, _rz(yaw) @ hint), p), down))
+        else:
+            for yaw in np.linspace(0, math.pi, 8, endpoint=False):
+                cands.append((_T(_frame(down, _rz(yaw) @ radial), p), down))
         return "top-down", cands, 0.6, False
     # five-finger
     f = hands.FIVE_FINGER

@@ -483,6 +483,7 @@ class World:
         self._grip_ctrl = self._grip_open_ctrl
         self._grip_goal = self._grip_open_ctrl
         self._grip_rate = 1.0
+        self._grip_latched = False
         data.ctrl[6] = self._grip_ctrl
         self._set_grip_force(self._spec_default_force())
         mujoco.mj_forward(self.model, data)
@@ -539,7 +540,7 @@ class World:
             s = hands.TWO_FINGER
             self._grip_jadr = m.jnt_qposadr[nid(m, mujoco.mjtObj.mjOBJ_JOINT, "finger_left")]
             self._grip_closed = s.stroke / 2
-            self._grip_open_ctrl = -0.004
+            self._grip_open_ctrl = -0.015  # beyond open: full force on an inside grasp
             self._grip_close_ctrl = s.stroke / 2 + 0.012
             self._grip_speed = s.max_speed  # per jaw, m/s
         else:
@@ -899,12 +900,24 @@ class World:
             aperture = hands.TWO_FINGER.aperture_max - 2 * pos
             kind, model = common_pb2.GRIPPER_KIND_TWO_FINGER, "sim-" + hands.TWO_FINGER.model
         else:
-            moving = abs(vel) > 0.05
+            # the tendon sums 14 sprung joints: fingers keep creeping around an object
+            # at a few tenths of a rad/s while the hand holds it (the qbSoftHand reports
+            # holding from current and position alone)
+            moving = abs(vel) > 0.6
             short = c < 0.95
             aperture = 0.0
             kind, model = common_pb2.GRIPPER_KIND_FIVE_FINGER, "sim-" + hands.FIVE_FINGER.model
         closing = self._grip_goal > pos
-        holding = bool(closing and short and not moving and force >= 0.7 * self._grip_force)
+        if closing:
+            blocked = short
+        else:  # opening against something (an inside grasp): stalled short of open
+            blocked = c > 0.02 and self._grip_goal < 0
+        forced = force >= 0.7 * self._grip_force
+        # latched like Robotiq's gOBJ: once the fingers stalled on an object during this
+        # command, holding stays true while they push short of their end position
+        if blocked and forced and not moving:
+            self._grip_latched = True
+        holding = bool(blocked and forced and (not moving or self._grip_latched))
         return GripperStatus(kind, model, c, aperture, moving, holding, force, float(d.time))
 
     def gripper(self, action: str, position: float = 0.0, force: float = 0.0,
@@ -918,6 +931,7 @@ class World:
         if action not in ("open", "close", "move_to"):
             raise InvalidArgument(f"gripper action must be open, close or move_to, got {action!r}")
         self._set_grip_force(force or self._spec_default_force())
+        self._grip_latched = False
         pos = self._grip_pos()
         goal = {"open": self._grip_open_ctrl, "close": self._grip_close_ctrl,
                 "move_to": position * self._grip_closed}[action]
@@ -1136,7 +1150,8 @@ class World:
             reason = f"still moving ({v:.3f} m/s)"
         else:
             reason = ""
-        return JudgeStatus(grasp, place, tr.max_lift, in_hand, in_place, reason)
+        return JudgeStatus(bool(grasp), bool(place), float(tr.max_lift), in_hand, bool(in_place),
+                           reason)
 
     def step(self, duration: float) -> float:
         self._require()
