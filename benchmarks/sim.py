@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> dict:
     cells = [("ball", "two_finger"), ("bottle", "two_finger"), ("bowl", "two_finger"),
              ("ball", "five_finger"), ("bottle", "five_finger"), ("bowl", "five_finger")]
     per = 1 if quick else args.per_cell
-    trow, walls = _trial_rows(world, cells, per)
+    trow, _walls = _trial_rows(world, cells, per)
     rows += trow
     mean_rtf = float(np.mean([r["rtf"] for r in trow]))
 

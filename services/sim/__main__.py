@@ -4,7 +4,7 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from eyegrasp.service import main_for  # noqa: E402
-from services.sim.server import build  # noqa: E402
+from eyegrasp.service import main_for
+from services.sim.server import build
 
 raise SystemExit(main_for("sim", build))

@@ -22,7 +22,7 @@ import os
 import sys
 import time
 from collections import Counter, defaultdict
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -141,7 +141,7 @@ def _reason_class(reason: str) -> str:
 def write_csv(rows: list[dict], out_dir: str | Path) -> Path:
     from eyegrasp.runtime import atomic_write_text
 
-    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
     path = Path(out_dir) / f"oracle_{stamp}.csv"
     path.parent.mkdir(parents=True, exist_ok=True)
     buf = io.StringIO()

@@ -26,8 +26,8 @@ import math
 import os
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -739,7 +739,7 @@ class World:
             self._advance(int(0.1 / DT))
             return
         T = speed / decel
-        n = max(1, int(math.ceil(T / DT)))
+        n = max(1, math.ceil(T / DT))
         t = (np.arange(1, n + 1) * DT)[:, None]
         t = np.minimum(t, T)
         qr = q + qd * t - 0.5 * (qd / T) * t * t
@@ -781,7 +781,7 @@ class World:
             a = acceleration or 1.4
             ta, tc, vp = _trapezoid(lead, v, a)
         T = 2 * ta + tc
-        n = max(1, int(math.ceil(T / DT)))
+        n = max(1, math.ceil(T / DT))
         t = np.arange(1, n + 1) * DT
         s, sd = _profile(lead, ta, tc, vp, t)
         scale = dq / lead
@@ -827,7 +827,7 @@ class World:
             ta, tc, vp = _trapezoid(L, speed or 0.25, acceleration or 1.2)
         Ttot = 2 * ta + tc
         # IK waypoints every 20 ms, joint interpolation between
-        nw = max(2, int(math.ceil(Ttot / 0.02)) + 1)
+        nw = max(2, math.ceil(Ttot / 0.02) + 1)
         tw = np.linspace(0, Ttot, nw)
         sw, _ = _profile(L, ta, tc, vp, tw)
         qw = np.zeros((nw, 6))
@@ -846,7 +846,7 @@ class World:
         if jump > 0.2:
             raise InvalidArgument("MoveL path passes through a singularity (joint jump "
                                   f"{jump:.2f} rad between waypoints); use MoveJ")
-        n = max(1, int(math.ceil(Ttot / DT)))
+        n = max(1, math.ceil(Ttot / DT))
         t = np.arange(1, n + 1) * DT
         q_ref = np.column_stack([np.interp(t, tw, qw[:, j]) for j in range(6)])
         qd_ref = np.gradient(q_ref, DT, axis=0)
@@ -1157,7 +1157,7 @@ class World:
         self._require()
         if not math.isfinite(duration) or duration <= 0 or duration > 60:
             raise InvalidArgument(f"step duration must be in (0, 60] s, got {duration}")
-        self._advance(max(1, int(round(duration / DT))))
+        self._advance(max(1, round(duration / DT)))
         return float(self.data.time)
 
     def close(self) -> None:
