@@ -89,7 +89,7 @@ def reproduce(out: Path, *, quick: bool = False) -> dict:
     from services.controller.compensation import DelayCompensatingTracker
     from services.controller.design import DEFAULT_QC, DEFAULT_QO, ContinuousModel, Weights, d2c, digital_redesign
     from services.controller.plant import Delays, linearize
-    from services.controller.tolerance import tolerable_tau_s
+    from services.controller.tolerance import linear_spectral_radius, tolerable_tau_s
 
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
@@ -156,9 +156,11 @@ def reproduce(out: Path, *, quick: bool = False) -> dict:
             for name, mk in makers.items():
                 res = simulate(mk(), dl, ref, 10.0)
                 m = res.metrics
+                rho = linear_spectral_radius(mk(), dl)
                 rows.append(dict(reference=f"Type {ref}", case=case, design=name, tau_i="0.5T", tau_o="0.3T",
                                  tau_s=f"{ts:g}T", max_error_rad=m.max_error, rms_error_rad=m.rms_error,
-                                 held_s=m.held_time, bounded=m.bounded, max_torque_Nm=float(np.abs(res.u).max())))
+                                 held_s=m.held_time, bounded=m.bounded, max_torque_Nm=float(np.abs(res.u).max()),
+                                 floquet_radius=rho))
                 if name == "paper":
                     _plot_case(out / f"fig{fig_no}_type{ref}_case{case}.png", res,
                                f"Figure {fig_no} analogue: Type {ref}, case {case}: tau_i = 0.5T, tau_o = 0.3T, "
@@ -217,9 +219,10 @@ def reproduce(out: Path, *, quick: bool = False) -> dict:
     def row_md(r):  # type: ignore[no-untyped-def]
         return (f"| {r['reference']} | {r['case']} | {r['tau_s']} | {r['design']} | {r['max_error_rad']:.4g} | "
                 f"{r['rms_error_rad']:.4g} | {r['held_s']:.2f} | {'yes' if r['bounded'] else 'no'} | "
-                f"{r['max_torque_Nm']:.3g} |")
-    table = ["| reference | case | tau_s | design | max error (rad) | RMS (rad) | held (s) | bounded | max torque (N m) |",
-             "|---|---|---|---|---|---|---|---|---|"] + [row_md(r) for r in rows]
+                f"{r['max_torque_Nm']:.3g} | {r['floquet_radius']:.4f} |")
+    table = ["| reference | case | tau_s | design | max error (rad) | RMS (rad) | held (s) | bounded | max torque (N m) "
+             "| linearised |mu| |",
+             "|---|---|---|---|---|---|---|---|---|---|"] + [row_md(r) for r in rows]
     tol_md = ["| reference | paper design | delay-compensating | ratio |", "|---|---|---|---|"]
     for ref in (1, 2):
         p, c = tol[(ref, "paper")], tol[(ref, "compensated")]
@@ -231,6 +234,11 @@ def reproduce(out: Path, *, quick: bool = False) -> dict:
     paper_ok = all(0.12 * T <= tol[(ref, "paper")] < 0.13 * T for ref in (1, 2))
     ratio = min(tol[(ref, "compensated")] / tol[(ref, "paper")] for ref in (1, 2))
     c4 = {(r["reference"], r["design"]): r for r in rows if r["case"] == 4}
+    c3 = next(r for r in rows if r["case"] == 3 and r["design"] == "paper")
+    by = {(r["reference"], r["case"], r["design"]): r for r in rows}
+    better_all = all(by[(rf, cs, "compensated")]["max_error_rad"] <= by[(rf, cs, "paper")]["max_error_rad"]
+                     and by[(rf, cs, "compensated")]["rms_error_rad"] <= by[(rf, cs, "paper")]["rms_error_rad"]
+                     for rf, cs, dn in by if dn == "paper")
     summary = f"""# State-delay study (section 5.1): what reproduced
 
 Run: `eyegrasp controller reproduce --out {out}` ({time.perf_counter() - t0:.1f} s). Plant: eq. 21-23 with the
@@ -247,22 +255,26 @@ designed on the plant linearised about 0. Tolerable tau_s = largest tau_s with t
   linear limit binds, and it does not depend on the reference);
   {'inside' if paper_ok else 'OUTSIDE'} the paper's bracket [0.12T, 0.13T) for these weights (chosen so, see
   fig_tolerance_vs_qc.png for how the limit moves with Qc/Rc).
-- Not reproduced: the digits 6.48e2 rad / 9.886 rad and "< 2.6 s". At 0.13T our loop's linearisation grows
-  slowly (the nonlinear loop stays within pi/2 for 10 s, its RMS error rising), so within 10 s the errors are Type 1 {c4[('Type 1', 'paper')]['max_error_rad']:.3g} rad, Type 2
+- Not reproduced: the digits 6.48e2 rad / 9.886 rad and "< 2.6 s". The stability boundary is gradual: the
+  linearised loop's Floquet radius is {c3['floquet_radius']:.4f} at 0.12T and {c4[('Type 1', 'paper')]['floquet_radius']:.4f} at 0.13T (an
+  e-folding time of ~{T / math.log(max(c4[('Type 1', 'paper')]['floquet_radius'], 1.0000001)):.1f} s), and the designs we tried whose limit sits
+  at 0.12T..0.13T (Qc/Rc 1e10..1e13, Qo 5.5e6..8e6 B B^T) cross 1 as slowly, so a divergence within 2.6 s at 0.13T with 0.12T holding does not
+  appear in this model (the nonlinear loop stays within pi/2 for 10 s, its RMS error rising): within 10 s the errors are Type 1 {c4[('Type 1', 'paper')]['max_error_rad']:.3g} rad, Type 2
   {c4[('Type 2', 'paper')]['max_error_rad']:.3g} rad (held {c4[('Type 1', 'paper')]['held_s']:.2f} s /
   {c4[('Type 2', 'paper')]['held_s']:.2f} s); those numbers depend on weights the paper does not give.
 - Design model from OKID instead of the linearisation (same weight rule in its own basis): tolerable
   {r_id.tolerable_tau_s / T:.4f}T (Type 1) - Qo = q B B^T is basis dependent, so this is a different observer.
 - Delay-compensating design (augmented observer + predictor, same Kd, Ed, Ld): tolerable
   {tol[(1, 'compensated')] / T:.4f}T / {tol[(2, 'compensated')] / T:.4f}T, i.e. {ratio:.2f}x the paper's design
-  (target >= 2x). Its max and RMS errors are at or below the paper design's in every case of table1.md
-  (Type 1 at 0.13T: {c4[('Type 1', 'compensated')]['max_error_rad']:.3g} vs {c4[('Type 1', 'paper')]['max_error_rad']:.3g} rad max,
+  (target >= 2x). Its max and RMS errors are {'at or below' if better_all else 'NOT everywhere at or below'} the paper design's in every case of
+  table1.md (Type 1 at 0.13T: {c4[('Type 1', 'compensated')]['max_error_rad']:.3g} vs {c4[('Type 1', 'paper')]['max_error_rad']:.3g} rad max,
   {c4[('Type 1', 'compensated')]['rms_error_rad']:.3g} vs {c4[('Type 1', 'paper')]['rms_error_rad']:.3g} rad RMS).
   Above Qc/Rc ~ 1e10 its advantage shrinks (fig_tolerance_vs_qc.png).
 """
     atomic_write_text(out / "summary.md", summary)
     _progress(f"wrote {out}", t0)
-    return dict(seconds=time.perf_counter() - t0, tolerable=tol, ratio=ratio, paper_in_bracket=paper_ok)
+    return dict(seconds=time.perf_counter() - t0, tolerable=tol, ratio=ratio, paper_in_bracket=paper_ok,
+                compensated_no_worse=better_all)
 
 
 def main(argv: list[str] | None = None) -> int:
