@@ -12,10 +12,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 pytest.importorskip("mujoco")
 
-from eyegrasp import convert  # noqa: E402
-from eyegrasp.service import make_context, serve, wait_for_serving  # noqa: E402
-from eyegrasp.v1 import arm_pb2, common_pb2, perception_pb2, sim_pb2, sim_pb2_grpc  # noqa: E402
-from tests.perception.conftest import Served, cell_config  # noqa: E402
+from eyegrasp import convert
+from eyegrasp.service import make_context, serve, wait_for_serving
+from eyegrasp.v1 import arm_pb2, common_pb2, perception_pb2, sim_pb2, sim_pb2_grpc
+from tests.perception.conftest import Served, cell_config
 
 
 @pytest.mark.sim
