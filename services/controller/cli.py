@@ -26,7 +26,8 @@ CASES = (0.0, 0.1, 0.12, 0.13)
 
 
 def _tol_job(job: tuple) -> float:
-    """(qc, qo, design name, ref, duration, max_tau_s, tolerance) -> tolerable tau_s (process-pool worker)."""
+    """((A, B, C) or None, qc, qo, design name, ref, duration, max_tau_s, tolerance[, kwargs]) -> tolerable
+    tau_s (process-pool worker; None = the linearised plant)."""
     from eyegrasp.runtime import limit_threads
     from services.controller.closed_loop import PaperTracker
     from services.controller.compensation import DelayCompensatingTracker
@@ -35,10 +36,9 @@ def _tol_job(job: tuple) -> float:
     from services.controller.tolerance import tolerable_tau_s
 
     limit_threads(1)
-    qc, qo, name, ref, duration, max_tau_s, tolerance, *extra = job
+    model, qc, qo, name, ref, duration, max_tau_s, tolerance, *extra = job
     kw = extra[0] if extra else {}
-    A, B, C = linearize()
-    lin = ContinuousModel(A, B, C)
+    lin = ContinuousModel(*model) if model is not None else ContinuousModel(*linearize())
     try:
         d = digital_redesign(lin, Weights.for_model(lin, qc, qo), T)
     except ValueError:
@@ -95,22 +95,6 @@ def reproduce(out: Path, *, quick: bool = False) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     _progress(f"plant integrator: {_kernel.reason()}", t0)
 
-    # tolerance jobs (steps 4-5) run on a 2-process pool while this process does steps 1-3
-    from concurrent.futures import ProcessPoolExecutor
-
-    qcs = [1e4, 1e6, 1e8, 1e10, 1e12] if quick else [1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12]
-    names = ("paper", "compensated")
-    jobs = [(DEFAULT_QC, DEFAULT_QO, name, ref, 10.0, 2 * T, 2e-5) for ref in (1, 2) for name in names]
-    jobs += [(qc, DEFAULT_QO, name, 1, 5.0, 5 * T, 1e-4) for qc in qcs for name in names]
-    # nonlinear-only limits (bounded within pi/2 for 5 s; the linear check would bind at 0.123T / 0.879T)
-    variants = {"printed Coriolis (default plant)": {"check_linear": False},
-                "UR5 torque limit 150 N m": {"saturate": True, "check_linear": False},
-                "energy-conserving Coriolis": {"coriolis": "energy", "check_linear": False}}
-    jobs += [(DEFAULT_QC, DEFAULT_QO, name, ref, 5.0, 3 * T, 1e-4, kw) for kw in variants.values()
-             for ref in (1, 2) for name in names]
-    pool = ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1))
-    futs = [pool.submit(_tol_job, j) for j in jobs]
-
     # 1. OKID + ERA (Figure 15)
     ident = okid.identify(T=T)
     errs, tt, y_nl, y_id = okid.output_errors(ident, (0.1, 0.2, 0.3, 1.0), seed=1, return_traces=True)
@@ -129,17 +113,33 @@ def reproduce(out: Path, *, quick: bool = False) -> dict:
     plt.close(fig)
     _progress(f"OKID: order {ident.order}, output errors {errs}", t0)
 
-    # 2. designs (default weights on the linearised model; the identified model as a check)
-    A, B, C = linearize()
-    lin = ContinuousModel(A, B, C, source="linearised")
-    w = Weights.for_model(lin, DEFAULT_QC, DEFAULT_QO)
-    d = digital_redesign(lin, w, T)
     Ai, Bi = d2c(ident.A, ident.B, T)
+    model = (Ai, Bi, ident.C)
+    # tolerance jobs (steps 4-5) run on a 2-process pool while this process does steps 1-3
+    from concurrent.futures import ProcessPoolExecutor
+
+    qcs = [1e4, 1e6, 1e8, 1e10, 1e12] if quick else [1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12]
+    names = ("paper", "compensated")
+    jobs = [(model, DEFAULT_QC, DEFAULT_QO, name, ref, 10.0, 2 * T, 2e-5) for ref in (1, 2) for name in names]
+    jobs += [(model, qc, DEFAULT_QO, name, 1, 5.0, 5 * T, 1e-4) for qc in qcs for name in names]
+    # nonlinear-only limits (bounded within pi/2 for 5 s; the linear check would bind at 0.123T / 0.879T)
+    variants = {"printed Coriolis (default plant)": {"check_linear": False},
+                "UR5 torque limit 150 N m": {"saturate": True, "check_linear": False},
+                "energy-conserving Coriolis": {"coriolis": "energy", "check_linear": False}}
+    jobs += [(model, DEFAULT_QC, DEFAULT_QO, name, ref, 5.0, 3 * T, 1e-4, kw) for kw in variants.values()
+             for ref in (1, 2) for name in names]
+    pool = ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1))
+    futs = [pool.submit(_tol_job, j) for j in jobs]
+
+    # 2. designs on the identified model (as the paper does); the linearised plant as a check
     idm = ContinuousModel(Ai, Bi, ident.C, source="identified")
-    d_id = digital_redesign(idm, Weights.for_model(idm, DEFAULT_QC, DEFAULT_QO), T)
+    w = Weights.for_model(idm, DEFAULT_QC, DEFAULT_QO)
+    d = digital_redesign(idm, w, T)
+    lin = ContinuousModel(*linearize(), source="linearised")
+    d_id = digital_redesign(lin, Weights.for_model(lin, DEFAULT_QC, DEFAULT_QO), T)  # the check design
     makers = {"paper": lambda: PaperTracker(d), "compensated": lambda: DelayCompensatingTracker(d, TAU_I, TAU_O)}
     atomic_write_text(out / "weights.json", json.dumps({
-        "T": T, "tau_i": TAU_I, "tau_o": TAU_O, "design_model": "plant linearised about x = 0 (eq. 23)",
+        "T": T, "tau_i": TAU_I, "tau_o": TAU_O, "design_model": "OKID/ERA identified model (continuous via matrix log), its own state basis",
         "Qc": w.Qc.tolist(), "Rc": w.Rc.tolist(), "Qo": w.Qo.tolist(), "Ro": w.Ro.tolist(),
         "Qo_rule": f"Qo = {DEFAULT_QO:g} B B^T", "Qc_over_Rc": DEFAULT_QC,
         "Kd": d.Kd.tolist(), "Ed": d.Ed.tolist(), "Ld": d.Ld.tolist(),
@@ -244,7 +244,7 @@ def reproduce(out: Path, *, quick: bool = False) -> dict:
 Run: `eyegrasp controller reproduce --out {out}` ({time.perf_counter() - t0:.1f} s). Plant: eq. 21-23 with the
 printed Coriolis term (C21 = -q1'), state delay read literally (whole right-hand side at t - tau_s), RK4 at
 T/100. Design: Qc/Rc = {DEFAULT_QC:g}, Qo = {DEFAULT_QO:g} B B^T, Ro = I (the paper does not give its weights);
-designed on the plant linearised about 0. Tolerable tau_s = largest tau_s with the nonlinear loop bounded
+designed on the OKID-identified model, as the paper does. Tolerable tau_s = largest tau_s with the nonlinear loop bounded
 (|q - r| <= pi/2 for 10 s) and the linearised loop decaying.
 
 - OKID/ERA (Figure 15): order {ident.order} (Hankel singular values {', '.join(f'{s:.2e}' for s in ident.hankel_singular_values[:5])});
@@ -262,8 +262,9 @@ designed on the plant linearised about 0. Tolerable tau_s = largest tau_s with t
   appear in this model (the nonlinear loop stays within pi/2 for 10 s, its RMS error rising): within 10 s the errors are Type 1 {c4[('Type 1', 'paper')]['max_error_rad']:.3g} rad, Type 2
   {c4[('Type 2', 'paper')]['max_error_rad']:.3g} rad (held {c4[('Type 1', 'paper')]['held_s']:.2f} s /
   {c4[('Type 2', 'paper')]['held_s']:.2f} s); those numbers depend on weights the paper does not give.
-- Design model from OKID instead of the linearisation (same weight rule in its own basis): tolerable
-  {r_id.tolerable_tau_s / T:.4f}T (Type 1) - Qo = q B B^T is basis dependent, so this is a different observer.
+- Designing on the plant linearised about 0 instead of the identified model: tolerable
+  {r_id.tolerable_tau_s / T:.4f}T (Type 1). Qo = q B B^T transforms with the state basis like a covariance, so
+  the two designs differ only by the identification error.
 - Delay-compensating design (augmented observer + predictor, same Kd, Ed, Ld): tolerable
   {tol[(1, 'compensated')] / T:.4f}T / {tol[(2, 'compensated')] / T:.4f}T, i.e. {ratio:.2f}x the paper's design
   (target >= 2x). Its max and RMS errors are {'at or below' if better_all else 'NOT everywhere at or below'} the paper design's in every case of
