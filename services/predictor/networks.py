@@ -68,6 +68,30 @@ class Act(nn.Module):
         return x
 
 
+class _PointMax(torch.autograd.Function):
+    """Max over the points (dim 1) of ``(B, N, C)``: ``amax`` forward, which is ~40x
+    faster than ``max(dim)`` with indices on this layout (0.2 vs 8 ms for 3000 x 256),
+    and a one-pass backward ``where(x == max, grad, 0)``. At exact ties every tied
+    point receives the gradient (a valid subgradient; after ReLU, ties at 0 are
+    zeroed by the ReLU backward anyway)."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        out = x.amax(dim=1)
+        ctx.save_for_backward(x, out)
+        return out
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        x, out = ctx.saved_tensors
+        return torch.where(x == out.unsqueeze(1), grad.unsqueeze(1), 0.0)
+
+
+def point_max(x: torch.Tensor) -> torch.Tensor:
+    """Symmetric pooling over points: ``(B, N, C) -> (B, C)``."""
+    return _PointMax.apply(x)
+
+
 class PointLinear(nn.Module):
     """Shared per-point linear layer (+ batch norm + activation) on ``(B, N, C)``."""
 
@@ -184,7 +208,7 @@ class CNN(nn.Module):
             cin = f
         self.convs = nn.ModuleList(convs)
         self.kernel_sizes = tuple(cfg.kernel_sizes)
-        self.pool = nn.AdaptiveMaxPool1d(cfg.pool_bins)
+        self.pool_bins = cfg.pool_bins
         self.mlp, c = _mlp(cin * cfg.pool_bins, cfg.mlp, "relu", cfg.head_bn)
         self.dropout = nn.Dropout(cfg.dropout)
         self.head = nn.Linear(c, 6)
@@ -199,7 +223,9 @@ class CNN(nn.Module):
             xp = nn.functional.pad(x, (0, 0, p, p))  # pad the point axis
             # (B, N, C, k) -> (B, N, C*k): the k neighbours of every point, one GEMM row
             x = conv(xp.unfold(1, k, 1).reshape(B, N, -1))
-        x = self.pool(x.transpose(1, 2)).reshape(B, -1)  # (B, C*bins)
+        # max over each of pool_bins consecutive slices of the (sorted) points, like
+        # AdaptiveMaxPool1d but on the (B, N, C) layout with the fast point_max
+        x = torch.cat([point_max(c) for c in torch.tensor_split(x, self.pool_bins, dim=1)], dim=1)
         return self.head(self.dropout(self.mlp(x)))
 
 
@@ -220,7 +246,7 @@ class TNet(nn.Module):
             self.out.bias.copy_(torch.eye(k).flatten())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        g = self.features(x).max(dim=1).values
+        g = point_max(self.features(x))
         return self.out(self.mlp(g)).reshape(-1, self.k, self.k)
 
 
@@ -242,7 +268,7 @@ class MinPNet(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         T = self.tnet(x)  # (B, 3, 3)
         x = torch.bmm(x, T)
-        g = self.features(x).max(dim=1).values  # symmetric function: max over points
+        g = point_max(self.features(x))  # symmetric function: max over points
         return self.head(self.dropout(self.mlp(g)))
 
 

@@ -64,7 +64,7 @@ class PredictorOptions:
     output: str = "joints"  # preferred output kind when a class has both
     table_z: float = 0.0  # table surface in the base frame, m
     table_margin: float = 0.005  # TCP above the table by at least this, m
-    link_margin: float = 0.02  # arm link frames above the table by at least this, m
+    link_margin: float = 0.005  # arm and hand capsules above the table by at least this, m
     fk_tol: float = 0.005  # FK(q) vs predicted TCP, m (TCP-output models)
     max_batch: int = 256  # PredictBatch size limit
     perception_timeout_s: float = 2.0

@@ -163,7 +163,7 @@ def test_obb_features_of_a_known_box():
 # Small seeded golden outputs: a change to the architecture, initialisation or the
 # layer order shows up here. Regenerate deliberately (and say why in the commit).
 GOLDEN = {
-    "cnn": [-0.0654, -0.2270, -0.1061, 0.1374, 0.2259, -0.0338],
+    "cnn": [-0.0671, -0.2108, -0.0811, 0.1536, 0.1924, -0.0050],
     "min_pnet": [0.2187, 0.2263, 0.0045, 0.0508, 0.0390, 0.1644],
     "obb": [0.1277, -0.1523, -0.1847, -0.0901, -0.1051, 0.2289],
 }

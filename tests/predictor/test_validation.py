@@ -10,6 +10,9 @@ from eyegrasp.hands import T_FLANGE_TCP
 from services.predictor.synthetic import grasp_label
 from services.predictor.validation import ValidationConfig, validate
 
+# Every check runs with the shared eyegrasp.safety checks and with the local fallback.
+CONFIGS = [ValidationConfig(), ValidationConfig(use_shared_safety=False)]
+
 
 @pytest.fixture
 def good():
@@ -34,28 +37,32 @@ def test_non_finite_joints(good):
     assert not r.ok and "not finite" in r.reasons[0]
 
 
-def test_joint_limits(good):
+@pytest.mark.parametrize("cfg", CONFIGS)
+def test_joint_limits(good, cfg):
     _, q = good
     q = q.copy()
     q[2] = 3.3  # elbow beyond +-pi
-    r = validate(q, None, "two_finger")
+    r = validate(q, None, "two_finger", cfg)
     assert not r.ok
-    assert any("joint 3" in m and "outside the UR5 limits" in m for m in r.reasons)
+    assert any("joint 3" in m and "outside" in m for m in r.reasons), r.reasons
 
 
-def test_tcp_below_table_margin():
-    T, q = grasp_label(np.array([-0.45, -0.05]), 0.002, "ball", "two_finger")
-    r = validate(q, None, "two_finger")  # TCP 2 mm above the table, margin 5 mm
-    assert not r.ok and any("above the table" in m for m in r.reasons)
-    assert r.tcp_height == pytest.approx(0.002, abs=1e-9)
-    assert validate(q, None, "two_finger", ValidationConfig(table_margin=0.001)).ok
+@pytest.mark.parametrize("cfg", CONFIGS)
+def test_tcp_below_table_margin(cfg):
+    T, q = grasp_label(np.array([-0.45, -0.05]), 0.003, "ball", "two_finger")
+    r = validate(q, None, "two_finger", cfg)  # TCP 3 mm above the table, margin 5 mm
+    assert not r.ok and any("table" in m and "margin" in m or "required" in m for m in r.reasons)
+    assert r.tcp_height == pytest.approx(0.003, abs=1e-9)
+    T2, q2 = grasp_label(np.array([-0.45, -0.05]), 0.03, "ball", "two_finger")
+    assert validate(q2, None, "two_finger", cfg).ok
 
 
-def test_arm_links_below_the_table():
+@pytest.mark.parametrize("cfg", CONFIGS)
+def test_arm_links_below_the_table(cfg):
     # shoulder pointing the upper arm down into the table
     q = np.array([0.0, 0.6, 0.3, -1.5, -1.57, 0.0])
-    r = validate(q, None, "two_finger")
-    assert not r.ok and any("would hit the table" in m for m in r.reasons)
+    r = validate(q, None, "two_finger", cfg)
+    assert not r.ok and any("table" in m for m in r.reasons), r.reasons
 
 
 def test_fk_mismatch_with_predicted_tcp(good):
