@@ -8,9 +8,9 @@
 4. Per cluster: the image box of its pixels (grown by the stride) and the class from
    its shape in table coordinates (height H above the table, horizontal extent W,
    algebraic least-squares sphere fit (centre c, radius r, rms residual e)):
-   - sphere fits (e < 0.12 r) with H ~ 2r  -> ball (a sphere resting on the table),
-   - sphere fits with H ~ r and W ~ 2r     -> bowl (a hemispherical shell, rim at H),
-   - otherwise H > 1.3 W                   -> bottle (tall cylinder-like),
+   - H > 1.3 W (and H > 6 cm)              -> bottle (tall cylinder-like),
+   - sphere fits (e < 0.12 r, W > 1.2 r) with H ~ 2r -> ball (a sphere on the table),
+   - sphere fits with H ~ r                -> bowl (a hemispherical shell, rim at H),
    - otherwise wide and hollow (the points near the middle lie lower than the rim)
                                             -> bowl,
    - else                                   -> other.
@@ -51,15 +51,16 @@ def classify(P_table: np.ndarray) -> tuple[str, float, str]:
     ev = np.linalg.eigvalsh(np.cov((xy - ctr).T)) if len(xy) > 3 else np.zeros(2)
     W = float(4 * np.sqrt(max(ev[-1], 0)))          # ~ diameter for a disc/ring
     c, r, rms = fit_sphere(P_table)
-    fit = rms < 0.12 * r and 0.015 < r < 0.2
+    if H > 1.3 * W and H > 0.06:
+        # tall first: the side of a cylinder also fits a large sphere loosely
+        return "bottle", float(np.clip(H / (1.3 * W) - 0.5, 0.3, 1.0)), "tall"
+    fit = rms < 0.12 * r and 0.015 < r < 0.2 and W > 1.2 * r
     score = float(np.clip(1 - rms / (0.2 * r), 0.3, 1.0))
     # (a rolled sock or a slightly squashed ball still passes: ellipsoid within ~20 %)
     if fit and abs(H - 2 * r) < 0.45 * r and abs(c[2] - r) < 0.45 * r:
         return "ball", score, "sphere"
     if fit and abs(H - r) < 0.3 * r and abs(c[2] - H) < 0.35 * r:
         return "bowl", score, "hemisphere"
-    if H > 1.3 * W and H > 0.06:
-        return "bottle", float(np.clip(H / (1.3 * W) - 0.5, 0.3, 1.0)), "tall"
     if W > 1.3 * H:
         d = np.linalg.norm(xy - ctr, axis=1)
         inner = h[d < 0.35 * d.max()] if len(d) else h
