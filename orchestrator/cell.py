@@ -60,6 +60,7 @@ class CellPoses:
     workspace_min: np.ndarray = field(default_factory=lambda: np.full(3, -np.inf))
     workspace_max: np.ndarray = field(default_factory=lambda: np.full(3, np.inf))
     T_base_target: np.ndarray | None = None  # ground-truth pose of the target (sim only)
+    T_base_place: np.ndarray | None = None  # centre of the place area on the table
     seed: int | None = None  # scene seed actually used (sim only)
 
 
@@ -101,6 +102,9 @@ class GraspProposal:
     pregrasp: np.ndarray | None = None  # (6,), when the source plans it
     close_force: float = 0.0  # fraction of max, 0 = default
     inference_time: float = 0.0
+    place_above: np.ndarray | None = None  # (6,), when the source plans the place
+    place: np.ndarray | None = None  # (6,) release pose
+    grip_by_opening: bool = False  # inside grasp (bowl, two-finger): grip by opening
 
 
 @dataclass(frozen=True)

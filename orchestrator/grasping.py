@@ -45,13 +45,48 @@ class GraspTargets:
     pregrasp: np.ndarray  # (6,)
     T_grasp: np.ndarray  # T_base_tcp at the grasp
     T_lift: np.ndarray  # T_base_tcp after the lift
+    place_above: np.ndarray | None = None  # (6,) above the place area (None: cell pose)
+    place: np.ndarray | None = None  # (6,) release pose
+
+
+def place_targets(grasp_q: np.ndarray, T_grasp: np.ndarray, T_flange_tcp: np.ndarray,
+                  object_xy: np.ndarray, T_base_place: np.ndarray, table_height: float,
+                  *, drop: float = 0.02, above: float = 0.13
+                  ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Joints above and at the release pose that carry the object to the place area
+    keeping the grasp (the sim oracle's rule): the grasp is rotated about the base z
+    axis from the object's azimuth to the place centre's, so the object arrives in the
+    pose it was picked in, ``drop`` above the table. None when unreachable."""
+    az_o = float(np.arctan2(object_xy[1], object_xy[0]))
+    pc = T_base_place[:3, 3]
+    az_p = float(np.arctan2(pc[1], pc[0]))
+    c, s = np.cos(az_p - az_o), np.sin(az_p - az_o)
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    off = T_grasp[:3, 3] - np.array([object_xy[0], object_xy[1], table_height])
+    T_place = np.eye(4)
+    T_place[:3, :3] = Rz @ T_grasp[:3, :3]
+    T_place[:3, 3] = np.array([pc[0], pc[1], table_height]) + Rz @ off
+    T_place[2, 3] += drop
+    T_above = T_place.copy()
+    T_above[2, 3] += above
+    inv_tool = np.linalg.inv(T_flange_tcp)
+    q_above = ik_nearest(T_above @ inv_tool, grasp_q)
+    if q_above is None:
+        return None
+    q_place = ik_nearest(T_place @ inv_tool, q_above)
+    if q_place is None:
+        return None
+    return q_above, q_place
 
 
 def plan_targets(grasp_q: np.ndarray, T_flange_tcp: np.ndarray, *, table_height: float,
                  backoff: float, lift: float, min_clearance: float,
                  pregrasp_q: np.ndarray | None = None,
                  workspace_min: np.ndarray | None = None,
-                 workspace_max: np.ndarray | None = None) -> tuple[GraspTargets | None, str]:
+                 workspace_max: np.ndarray | None = None,
+                 place: tuple[np.ndarray, np.ndarray] | None = None,
+                 object_xy: np.ndarray | None = None,
+                 T_base_place: np.ndarray | None = None) -> tuple[GraspTargets | None, str]:
     """Checks a grasp and derives its pre-grasp and lift targets.
 
     Returns (targets, "") or (None, reason). Checks: finite, within the joint limits,
@@ -84,7 +119,11 @@ def plan_targets(grasp_q: np.ndarray, T_flange_tcp: np.ndarray, *, table_height:
         pre = np.asarray(pregrasp_q, dtype=np.float64)
     T_lift = T_grasp.copy()
     T_lift[2, 3] += lift
-    return GraspTargets(grasp=q, pregrasp=pre, T_grasp=T_grasp, T_lift=T_lift), ""
+    if place is None and object_xy is not None and T_base_place is not None:
+        place = place_targets(q, T_grasp, T_flange_tcp, object_xy, T_base_place, table_height)
+    above, at = place if place is not None else (None, None)
+    return GraspTargets(grasp=q, pregrasp=pre, T_grasp=T_grasp, T_lift=T_lift,
+                        place_above=above, place=at), ""
 
 
 # --- grasp sources ------------------------------------------------------------------

@@ -85,6 +85,8 @@ def poses_from_scene(scene: sim_pb2.SceneInfo) -> CellPoses:
         workspace_max=convert.vector_from_proto(scene.workspace_max),
         T_base_target=next((convert.pose_from_proto(o.pose) for o in scene.objects
                             if o.name == "target"), None),
+        T_base_place=convert.pose_from_proto(scene.place_pose)
+        if scene.HasField("place_pose") else None,
         seed=int(scene.seed),
     )
 
@@ -112,11 +114,14 @@ def _prediction(p: predictor_pb2.Prediction) -> GraspProposal:
 
 
 def _plan(g: sim_pb2.GraspPlan) -> GraspProposal:
-    pre = convert.joints_from_proto(g.pregrasp) if g.pregrasp.position else None
+    def opt(js: common_pb2.JointState) -> np.ndarray | None:
+        return convert.joints_from_proto(js) if js.position else None
+
     return GraspProposal(grasp=convert.joints_from_proto(g.grasp),
                          source=f"oracle:{g.strategy or 'plan'}", ok=True,
-                         tcp=convert.pose_from_proto(g.grasp_tcp), pregrasp=pre,
-                         close_force=float(g.close_force))
+                         tcp=convert.pose_from_proto(g.grasp_tcp), pregrasp=opt(g.pregrasp),
+                         close_force=float(g.close_force), place_above=opt(g.place_above),
+                         place=opt(g.place), grip_by_opening=bool(g.grip_by_opening))
 
 
 def _judge(j: sim_pb2.JudgeResult) -> JudgeReading:

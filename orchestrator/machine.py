@@ -126,6 +126,8 @@ class MachineOptions:
     # A grasp motion the hand's contact with the object stops short of its target is
     # still a grasp when every joint is within this of the target, rad.
     grasp_tolerance: float = 0.05
+    # Inside (grip-by-opening) grasp: held when the jaws stall at least this closed.
+    inside_hold_position: float = 0.05
 
     def __post_init__(self) -> None:
         missing = [s.name for s in _ACTIVE if s not in self.timeouts]
@@ -374,17 +376,26 @@ class Machine:
         assert p is not None
         if not p.ok:
             raise Fail(f"{p.source} rejected its grasp: {'; '.join(p.reasons) or 'invalid'}")
+        given = (p.place_above, p.place) if p.place_above is not None and p.place is not None \
+            else None
         targets, why = plan_targets(
             p.grasp, self.poses.T_flange_tcp, table_height=self.poses.table_height,
             backoff=self.options.backoff, lift=self.options.lift,
             min_clearance=self.options.min_clearance, pregrasp_q=p.pregrasp,
-            workspace_min=self.poses.workspace_min, workspace_max=self.poses.workspace_max)
+            workspace_min=self.poses.workspace_min, workspace_max=self.poses.workspace_max,
+            place=given, object_xy=None if self.cloud is None else self.cloud.centroid[:2],
+            T_base_place=self.poses.T_base_place)
         if targets is None:
             raise Fail(f"grasp from {p.source} is not executable: {why}")
         self.targets = targets
 
     def _approach(self) -> Generator[Call[Any], Any, None]:
         assert self.targets is not None
+        if self.proposal is not None and self.proposal.grip_by_opening:
+            # inside grasp: enter with the jaws closed, grip by opening them
+            g: GripperReading = yield self.cell.gripper_close(0.0, timeout=self.remaining())
+            if g.fault:
+                raise Fault(f"gripper fault: {g.fault}")
         try:
             m: Motion = yield self.cell.move_j(self.targets.pregrasp, timeout=self.remaining())
         except CallError as err:
@@ -410,7 +421,10 @@ class Machine:
 
     def _close(self) -> Generator[Call[Any], Any, None]:
         force = self.options.close_force or (self.proposal.close_force if self.proposal else 0)
-        g: GripperReading = yield self.cell.gripper_close(force, timeout=self.remaining())
+        if self._by_opening():
+            g: GripperReading = yield self.cell.gripper_open(timeout=self.remaining())
+        else:
+            g = yield self.cell.gripper_close(force, timeout=self.remaining())
         if g.fault:
             raise Fault(f"gripper fault: {g.fault}")
 
@@ -421,16 +435,32 @@ class Machine:
 
     def _verify_hold(self) -> Generator[Call[Any], Any, None]:
         g: GripperReading = yield self.cell.gripper_state(timeout=self.remaining())
-        self.holding = g.holding
-        if not g.holding:
+        # an inside grasp holds when the opening jaws are stopped short of fully open
+        # (grippers report "holding" only for closing on an object)
+        self.holding = g.holding or (self._by_opening()
+                                     and g.position >= self.options.inside_hold_position)
+        if not self.holding:
             raise Fail(f"object not held after the lift (gripper at {g.position:.2f})")
 
+    def _by_opening(self) -> bool:
+        return self.proposal is not None and self.proposal.grip_by_opening
+
     def _transport(self) -> Generator[Call[Any], Any, None]:
-        m: Motion = yield self.cell.move_j(self.poses.place, timeout=self.remaining())
+        t = self.targets
+        if t is not None and t.place_above is not None and t.place is not None:
+            m: Motion = yield self.cell.move_j(t.place_above, timeout=self.remaining())
+            self._motion(m, "above the place area")
+            m = yield self.cell.move_j(t.place, timeout=self.remaining())
+            self._motion(m, "release pose")
+            return
+        m = yield self.cell.move_j(self.poses.place, timeout=self.remaining())
         self._motion(m, "place pose")
 
     def _release(self) -> Generator[Call[Any], Any, None]:
-        g: GripperReading = yield self.cell.gripper_open(timeout=self.remaining())
+        if self._by_opening():
+            g: GripperReading = yield self.cell.gripper_close(0.0, timeout=self.remaining())
+        else:
+            g = yield self.cell.gripper_open(timeout=self.remaining())
         if g.fault:
             raise Fault(f"gripper fault: {g.fault}")
 

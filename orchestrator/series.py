@@ -105,6 +105,7 @@ class RunFolder:
 
 def run_series(specs: Sequence[TrialSpec], cell: Any, options: TrialOptions, folder: RunFolder,
                *, supervisor: Supervisor | None = None, recover_timeout: float = 120.0,
+               required: Sequence[str] | None = None,
                progress: bool = True, chaos: Callable[[int], None] | None = None,
                on_trial: Callable[[TrialResult], None] | None = None) -> SeriesReport:
     """Runs ``specs`` on ``cell``; after a faulted trial waits for ``supervisor`` to have
@@ -129,9 +130,11 @@ def run_series(specs: Sequence[TrialSpec], cell: Any, options: TrialOptions, fol
             bar.set_postfix(grasp=f"{ok}/{len(report.results)}", last=r.final_state)
             if r.faulted:
                 log.warning("trial %d faulted in %s: %s", spec.index, r.failed_state, r.reason)
-                if supervisor is not None and not supervisor.wait_all_serving(recover_timeout):
+                if supervisor is not None and not supervisor.wait_all_serving(
+                        recover_timeout, required):
                     failed = [n for n, s in supervisor.status().items()
-                              if s["phase"] != Phase.SERVING.value]
+                              if s["phase"] != Phase.SERVING.value
+                              and (required is None or n in required)]
                     report.aborted = (f"services {failed} not SERVING {recover_timeout:g} s after "
                                       f"a fault in trial {spec.index}; stopping the series")
                     log.error(report.aborted)
@@ -264,7 +267,9 @@ class SimCellRun:
     def __enter__(self) -> SimCellRun:
         from orchestrator.grpc_cell import GrpcCell
 
-        self.supervisor.start()
+        # The predictor is optional: without trained models it stays NOT_SERVING and
+        # the series falls back to the oracle (loudly).
+        self.supervisor.start(optional={"predictor"})
         self.cell = GrpcCell.from_config(self.cfg)
         return self
 
@@ -392,8 +397,10 @@ def _run(command: str, title: str, args: argparse.Namespace, specs_fn: Callable[
                     samples.append({"after_trial": r.spec.index + 1, "stats": run.stats()})
 
             chaos = _chaos(run.supervisor, chaos_every, opts.seed) if chaos_every else None
+            used = {s.model for s in specs}
+            required = [n for n in names if n != "predictor" or used - {"oracle"}]
             sub = run_series(specs, run.cell, topts, folder, supervisor=run.supervisor,
-                             recover_timeout=opts.recover_timeout,
+                             recover_timeout=opts.recover_timeout, required=required,
                              progress=not args.no_progress, chaos=chaos, on_trial=on_trial)
             report.results, report.aborted = sub.results, sub.aborted
             report.stats_after = run.stats()

@@ -212,11 +212,14 @@ class Supervisor:
     def names(self) -> list[str]:
         return list(self._services)
 
-    def start(self) -> None:
+    def start(self, optional: frozenset[str] | set[str] = frozenset(),
+              optional_timeout: float = 30.0) -> None:
         """Starts every service, stage by stage, each stage gated on SERVING.
 
         Raises ``SupervisorError`` (after stopping everything it started) when a
-        service does not become ready within ``ready_timeout``.
+        service does not become ready within ``ready_timeout``. A service named in
+        ``optional`` that is not SERVING within ``optional_timeout`` is left running
+        (it may still become ready) and the start goes on without it, with a warning.
         """
         busy = [s.spec for s in self._services.values() if address_in_use(s.spec.address)]
         if busy:
@@ -234,8 +237,15 @@ class Supervisor:
                     self._spawn(n)
                 deadline = time.monotonic() + self.options.ready_timeout
                 for n in members:
-                    if not self.wait_phase(n, {Phase.SERVING}, deadline - time.monotonic()):
-                        raise SupervisorError(self._not_ready_message(n))
+                    limit = deadline - time.monotonic()
+                    if n in optional:
+                        limit = min(limit, optional_timeout)
+                    if not self.wait_phase(n, {Phase.SERVING}, limit):
+                        if n not in optional:
+                            raise SupervisorError(self._not_ready_message(n))
+                        log.warning("optional service %s is not SERVING after %.0f s "
+                                    "(phase %s): going on without it", n, limit,
+                                    self._services[n].phase.value)
         except BaseException:
             self.stop()
             raise
@@ -271,10 +281,10 @@ class Supervisor:
                     return False
                 self._changed.wait(left)
 
-    def wait_all_serving(self, timeout: float) -> bool:
+    def wait_all_serving(self, timeout: float, names: Iterable[str] | None = None) -> bool:
         deadline = time.monotonic() + timeout
         return all(self.wait_phase(n, {Phase.SERVING}, deadline - time.monotonic())
-                   for n in self._services)
+                   for n in (self._services if names is None else names))
 
     def status(self) -> dict[str, dict[str, Any]]:
         with self._lock:

@@ -333,6 +333,52 @@ def test_object_not_held_fails_in_verify_hold() -> None:
     assert "move_j" not in cell.methods()[-2:]  # no transport
 
 
+@pytest.mark.parametrize("position,held", [(0.23, True), (0.0, False)])
+def test_inside_grasp_grips_by_opening(position: float, held: bool) -> None:
+    cell, m = make()
+    base = cell._proposal
+    cell._proposal = lambda: dataclasses.replace(base(), grip_by_opening=True)  # type: ignore[method-assign]
+    cell.on(State.VERIFY_HOLD, "gripper_state", value=GripperReading(False, position))
+    out = m.run()
+    by_state = [(i.state, i.method) for i in cell.issued if i.method.startswith("gripper")]
+    assert (State.APPROACH, "gripper_close") in by_state  # enter with closed jaws
+    assert (State.CLOSE, "gripper_open") in by_state  # grip by opening
+    assert out.completed is held and out.holding is held
+    if held:
+        assert (State.RELEASE, "gripper_close") in by_state
+
+
+def test_place_from_the_source_or_computed() -> None:
+    cell, m = make()
+    p = poses()
+    above, at = p.place + 0.01, p.place + 0.02
+    base = cell._proposal
+    cell._proposal = lambda: dataclasses.replace(base(), place_above=above, place=at)  # type: ignore[method-assign]
+    m.run()
+    moves = [i.args[0] for i in cell.issued if i.state is State.TRANSPORT]
+    np.testing.assert_allclose(moves[0], above)
+    np.testing.assert_allclose(moves[1], at)
+
+
+def test_computed_place_keeps_the_grasp_and_lands_on_the_place_centre() -> None:
+    from orchestrator.grasping import place_targets
+    T_g = tcp_of(GRASP_Q, T_FLANGE_TCP)
+    obj_xy = T_g[:2, 3] + np.array([0.0, 0.0])
+    T_place = np.eye(4)
+    T_place[:3, 3] = [-0.3, -0.45, 0.0]
+    q_above, q_at = place_targets(GRASP_Q, T_g, T_FLANGE_TCP, obj_xy, T_place, 0.0)
+    T_at = tcp_of(q_at, T_FLANGE_TCP)
+    T_above = tcp_of(q_above, T_FLANGE_TCP)
+    # the TCP sits over the place centre (the grasp was centred on the object), at the
+    # grasp height + 2 cm drop, pointing the same way (top-down grasp stays top-down)
+    np.testing.assert_allclose(T_at[:2, 3], [-0.3, -0.45], atol=1e-6)
+    assert T_at[2, 3] == pytest.approx(T_g[2, 3] + 0.02, abs=1e-6)
+    # rotated about the base z axis only: the tilt of the approach axis is kept
+    assert T_at[2, 2] == pytest.approx(T_g[2, 2], abs=1e-9)
+    assert np.linalg.norm(T_at[:2, 2]) == pytest.approx(np.linalg.norm(T_g[:2, 2]), abs=1e-9)
+    assert T_above[2, 3] - T_at[2, 3] == pytest.approx(0.13, abs=1e-6)
+
+
 def test_close_force_from_options_or_source() -> None:
     cell, m = make(options=MachineOptions(close_force=0.7))
     m.run()
