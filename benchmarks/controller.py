@@ -66,7 +66,7 @@ def _plain_python_rk4(seconds: float = 10.0, T: float = 0.01, M: int = 100) -> f
         return (v1, (c * t1 - m12 * t2) / det, v2, (a * t2 - m12 * t1) / det)
 
     h = T / M
-    K = int(round(seconds / T))
+    K = round(seconds / T)
     rn = reference_type1((np.arange(K) + 1) * T)
     x = (0.0, 0.0, 0.0, 0.0)
     t0, c0 = time.perf_counter(), time.process_time()
@@ -104,7 +104,7 @@ def run(args: argparse.Namespace) -> dict:
          "x_real_time": 10.0 / base, "speedup_vs_baseline": 1.0},
         {"case": "Python transcription of the kernel (delays, Hermite history)", "seconds": py_dt,
          "cpu_s": res_py.extra["cpu_s"], "x_real_time": 10.0 / py_dt, "speedup_vs_baseline": base / py_dt},
-        {"case": "C kernel (best of %d), same delays" % n, "seconds": c_best, "cpu_s": min(c_cpu),
+        {"case": f"C kernel (best of {n}), same delays", "seconds": c_best, "cpu_s": min(c_cpu),
          "x_real_time": 10.0 / c_best, "speedup_vs_baseline": base / c_best},
     ]
     out = {"rows": rows, "baseline": {"case": rows[0]["case"], "seconds": base},

@@ -87,7 +87,14 @@ def reproduce(out: Path, *, quick: bool = False) -> dict:
     from services.controller import _kernel, okid
     from services.controller.closed_loop import PaperTracker, simulate
     from services.controller.compensation import DelayCompensatingTracker
-    from services.controller.design import DEFAULT_QC, DEFAULT_QO, ContinuousModel, Weights, d2c, digital_redesign
+    from services.controller.design import (
+        DEFAULT_QC,
+        DEFAULT_QO,
+        ContinuousModel,
+        Weights,
+        d2c,
+        digital_redesign,
+    )
     from services.controller.plant import Delays, linearize
     from services.controller.tolerance import linear_spectral_radius, tolerable_tau_s
 

@@ -135,7 +135,7 @@ def simulate(tracker, delays: Delays = Delays(), ref: int | ReferenceFn = 1, dur
         raise InvalidArgument(f"diverge_threshold must be > 0 rad, got {diverge_threshold!r}")
     rfun = reference(ref) if isinstance(ref, int) else ref
     T = tracker.design.T
-    K = int(round(duration / T))
+    K = round(duration / T)
     if K < 1 or K > 10_000_000 // max(substeps, 1):
         raise InvalidArgument(f"duration / T = {duration / T:.0f} samples is out of range")
     plant = FineGridPlant(T, K, delays, substeps=substeps, params=params, coriolis=coriolis,
@@ -176,7 +176,7 @@ def exact_discrete_loop(tracker: PaperTracker, ref: int | ReferenceFn, duration:
     """Delay-free loop of the exact ZOH model x(k+1) = G x(k) + H u(k), y = C x (no fine grid)."""
     d = tracker.design
     rfun = reference(ref) if isinstance(ref, int) else ref
-    K = int(round(duration / d.T))
+    K = round(duration / d.T)
     t = np.arange(K + 1) * d.T
     r, r_prev = rfun(t), rfun(t + tracker.preview)
     tracker.reset()

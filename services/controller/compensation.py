@@ -43,7 +43,7 @@ def input_segments(A: np.ndarray, B: np.ndarray, t0: float, t1: float, tau_i: fl
     while a < t1 - eps:
         j = math.floor((a - tau_i) / T + 1e-9)
         b = min(t1, (j + 1) * T + tau_i)
-        Phi, (Gam,) = zoh_blocks(A, [B], b - a)
+        _Phi, (Gam,) = zoh_blocks(A, [B], b - a)
         Tail, _ = zoh_blocks(A, [B], t1 - b)
         out[j] = out.get(j, 0) + Tail @ Gam
         a = b

@@ -17,8 +17,16 @@ from eyegrasp.errors import InvalidArgument, NotFound
 from services.controller import okid
 from services.controller.closed_loop import PaperTracker, Result, simulate
 from services.controller.compensation import DelayCompensatingTracker
-from services.controller.design import (DEFAULT_QC, DEFAULT_QO, ContinuousModel, DigitalDesign, Weights,
-                                        check_sample_time, d2c, digital_redesign)
+from services.controller.design import (
+    DEFAULT_QC,
+    DEFAULT_QO,
+    ContinuousModel,
+    DigitalDesign,
+    Weights,
+    check_sample_time,
+    d2c,
+    digital_redesign,
+)
 from services.controller.plant import Delays, linearize
 from services.controller.tolerance import Tolerance, tolerable_tau_s
 

@@ -87,7 +87,7 @@ class Weights:
     Ro: np.ndarray
 
     @staticmethod
-    def for_model(model: "ContinuousModel", qc_over_rc: float, qo_over_ro: float = DEFAULT_QO) -> "Weights":
+    def for_model(model: ContinuousModel, qc_over_rc: float, qo_over_ro: float = DEFAULT_QO) -> Weights:
         """The study's weight family: Qc = qc_over_rc I, Rc = I, Qo = qo_over_ro B B^T, Ro = I.
 
         Qo = q B B^T models process noise entering where the torque does (a force
@@ -237,7 +237,7 @@ def digital_redesign(model: ContinuousModel, w: Weights, T: float) -> DigitalDes
     """Optimal digital redesign (eq. 14-19) of the analogue tracker and observer."""
     T = check_sample_time(T)
     an = analogue_design(model, w)
-    n, m, p = model.n, model.m, model.p
+    _n, m, p = model.n, model.m, model.p
     G, (H, GL) = zoh_blocks(model.A, [model.B, an.Lc], T)  # GL = (G - I) A^-1 Lc
     Im = np.eye(m)
     S = Im + an.Kc @ H

@@ -177,7 +177,7 @@ def output_errors(ident: Identified, horizons: tuple[float, ...], *, seed: int =
     """max |y_plant - y_model| over each horizon, one fresh white-noise run from x(0) = 0."""
     if not horizons:
         return []
-    K = int(round(max(horizons) / ident.T))
+    K = round(max(horizons) / ident.T)
     rng = np.random.default_rng(seed)
     u = rng.normal(0.0, math.sqrt(noise_covariance), size=(K, 2))
     p = FineGridPlant(ident.T, K, Delays(), substeps=substeps, params=params, coriolis=coriolis)
@@ -187,7 +187,7 @@ def output_errors(ident: Identified, horizons: tuple[float, ...], *, seed: int =
     y_nl = p.X[:: p.M][:, [0, 2]]
     y_id = ident.simulate(u)
     e = np.abs(y_nl - y_id).max(axis=1)
-    out = [(float(h), float(e[: int(round(h / ident.T)) + 1].max())) for h in horizons]
+    out = [(float(h), float(e[: round(h / ident.T) + 1].max())) for h in horizons]
     if return_traces:
         return out, np.arange(K + 1) * ident.T, y_nl, y_id
     return out

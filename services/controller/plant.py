@@ -241,7 +241,7 @@ class FineGridPlant:
             self.mode = 2
             self.prm = np.concatenate([A.ravel(), B.ravel()])
         di = _snap(delays.tau_i / self.h)
-        self.di_int = int(math.floor(di))
+        self.di_int = math.floor(di)
         self.di_frac = di - self.di_int
         self.ds = _snap(delays.tau_s / self.h)
         self.do = _snap(delays.tau_o / self.h)
@@ -298,7 +298,7 @@ class FineGridPlant:
             if self._lists is None:
                 self._lists = (self.X.tolist(), self.Dr.tolist(), self.Dl.tolist())
             X, Dr, Dl = self._lists
-            w0 = max(0, self.n - int(math.ceil(max(self.ds, self.do))) - 3)
+            w0 = max(0, self.n - math.ceil(max(self.ds, self.do)) - 3)
             for rows, arr in ((X, self.X), (Dr, self.Dr), (Dl, self.Dl)):
                 rows[0] = arr[0].tolist()
                 rows[w0:self.n + 1] = arr[w0:self.n + 1].tolist()
@@ -321,7 +321,7 @@ class FineGridPlant:
             return self.X[0].copy()
         if t_steps > n + 1e-9:
             raise InvalidArgument(f"state at step {t_steps} not integrated yet (at {n})")
-        j = min(int(math.floor(t_steps)), n)
+        j = min(math.floor(t_steps), n)
         th = t_steps - j
         if th == 0.0 or j == n:
             return self.X[j].copy()

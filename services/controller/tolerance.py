@@ -147,9 +147,9 @@ def linear_spectral_radius(tracker, delays: Delays, substeps: int = 100) -> floa
     T = tracker.design.T
     M = substeps
     h = T / M
-    win = int(math.ceil(max(delays.tau_s, delays.tau_o) / h + 1e-9)) + 2
-    q = int(math.ceil(delays.tau_i / T + 1e-9)) + 1  # pending inputs u(k0-q) .. u(k0-1)
-    k0 = int(math.ceil(win / M)) + q + 2
+    win = math.ceil(max(delays.tau_s, delays.tau_o) / h + 1e-9) + 2
+    q = math.ceil(delays.tau_i / T + 1e-9) + 1  # pending inputs u(k0-q) .. u(k0-1)
+    k0 = math.ceil(win / M) + q + 2
     n0 = k0 * M
     lo = n0 - win
     tracker.reset()

@@ -1,12 +1,20 @@
 """LQR tracker, observer and digital redesign (eq. 6-19) against closed forms."""
 
+import itertools
+
 import numpy as np
 import pytest
 import scipy.linalg as sla
 
 from eyegrasp.errors import InvalidArgument
-from services.controller.design import (ContinuousModel, Weights, analogue_design, d2c, digital_redesign,
-                                        zoh_blocks)
+from services.controller.design import (
+    ContinuousModel,
+    Weights,
+    analogue_design,
+    d2c,
+    digital_redesign,
+    zoh_blocks,
+)
 from services.controller.plant import linearize
 
 
@@ -74,7 +82,7 @@ def _step_gap(T, seconds=0.5):
     Kc, Ec = d.analogue.Kc, d.analogue.Ec
     r = np.array([1.0, 0.0])
     Acl = m.A - m.B @ Kc
-    K = int(round(seconds / T))
+    K = round(seconds / T)
     x, gap = np.zeros(4), 0.0
     Phi, (Gam,) = zoh_blocks(Acl, [m.B @ Ec], T)
     xa = np.zeros(4)
@@ -88,7 +96,7 @@ def _step_gap(T, seconds=0.5):
 def test_digital_redesign_approaches_analogue_loop_as_T_shrinks():
     g = [_step_gap(T) for T in (0.02, 0.01, 0.005, 0.0025)]
     assert g[-1] < 5e-3  # unit step
-    for a, b in zip(g, g[1:]):
+    for a, b in itertools.pairwise(g):
         assert 0.45 < b / a < 0.55  # first order in T: halving T halves the gap
 
 

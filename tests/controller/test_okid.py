@@ -40,7 +40,7 @@ def test_okid_recovers_known_system_from_noise_free_data():
     D, alpha, beta = okid.observer_markov(u, y, order=2)
     Y = okid.system_markov(D, alpha, beta, 11)
     np.testing.assert_allclose(Y, _markov(A, B, C, 11), atol=1e-8)
-    A2, B2, C2, D2, s = okid.era(Y, 5, 5)
+    A2, B2, C2, D2, _s = okid.era(Y, 5, 5)
     assert A2.shape == (4, 4)
     np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(A2)), np.sort_complex(np.linalg.eigvals(A)), atol=1e-8)
     np.testing.assert_allclose(_markov(A2, B2, C2, 15), _markov(A, B, C, 15), atol=1e-8)
@@ -61,7 +61,7 @@ def test_era_agrees_with_python_control():
     import control
     A, B, C = _random_system(3, 2, 2, seed=11)
     Y = _markov(A, B, C, 13)
-    A2, B2, C2, *_ = okid.era(Y, 6, 6)
+    A2, _B2, _C2, *_ = okid.era(Y, 6, 6)
     sys, _hsv = control.eigensys_realization(np.transpose(Y, (1, 2, 0)), 3, m=6, n=6, dt=True)
     np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(sys.A)), np.sort_complex(np.linalg.eigvals(A2)), atol=1e-8)
 

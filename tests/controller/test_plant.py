@@ -24,7 +24,7 @@ def test_c_kernel_matches_python_transcription(delays):
 
 
 def test_linearisation_matches_finite_differences_and_poles():
-    A, B, C = linearize()
+    A, B, _C = linearize()
     eps = 1e-6
     J = np.column_stack([(rhs(eps * e, np.zeros(2)) - rhs(-eps * e, np.zeros(2))) / (2 * eps) for e in np.eye(4)])
     Jb = np.column_stack([(rhs(np.zeros(4), eps * e) - rhs(np.zeros(4), -eps * e)) / (2 * eps) for e in np.eye(2)])

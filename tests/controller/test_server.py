@@ -1,11 +1,11 @@
 """The gRPC service on port 0: every RPC, bad inputs and a Step stream."""
 
-import numpy as np
 import grpc
+import numpy as np
 import pytest
 
-from eyegrasp.service import Health, create_server, make_context
 from eyegrasp.config import load_config
+from eyegrasp.service import create_server, make_context
 from eyegrasp.v1 import controller_pb2 as pb
 from eyegrasp.v1 import controller_pb2_grpc as pb_grpc
 from services.controller import closed_loop as cl
