@@ -135,14 +135,15 @@ class Frame:
                 raise InvalidArgument(f"joints must be 6 finite values, got {self.joints!r}")
         if self.T_base_camera is not None:
             check_transform(self.T_base_camera, "T_base_camera")
-        valid = np.isfinite(d) & (d > 0)
+        # 0, NaN, negative and infinite depth are "no return" pixels; the pipeline skips
+        # them. A frame without a single valid pixel is refused.
+        with np.errstate(invalid="ignore"):
+            valid = np.isfinite(d) & (d > 0)
         if not valid.any():
             what = "NaN" if np.isnan(d).all() else "zero/invalid"
             raise FailedPrecondition(
                 f"bad frame from {self.source or 'source'}: depth is all {what} "
                 "(camera covered, too close, or not streaming)")
-        if (np.isinf(d) | (d < 0)).any():
-            raise FailedPrecondition("bad frame: depth has negative or infinite values")
         return self
 
 

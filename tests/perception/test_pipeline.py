@@ -261,3 +261,17 @@ def test_object_cloud_both_outlier_methods(method: str) -> None:
     dist = np.linalg.norm(res.xyz - np.array(ball.centre), axis=1)
     assert np.abs(dist - ball.radius).max() < 2e-6
     assert res.stage_counts["outliers"] > 0.85 * res.stage_counts["chop"]
+
+
+def test_invalid_depth_pixels_are_skipped_not_fatal() -> None:
+    frame, ball = _ball_frame()
+    box = _box_of(frame)
+    vv, uu = np.nonzero(frame.segmentation == 1)
+    frame.depth[vv[::7], uu[::7]] = -1.0
+    frame.depth[vv[1::7], uu[1::7]] = np.inf
+    frame.depth[vv[2::7], uu[2::7]] = np.nan
+    res = pl.object_cloud(frame.validate(), box,
+                          pl.CloudParams(chop=pl.ChopBox((0.0, -0.5, 0.003), (1.0, 0.5, 0.5))))
+    dist = np.linalg.norm(res.xyz - np.array(ball.centre), axis=1)
+    assert np.abs(dist - ball.radius).max() < 2e-6
+    assert res.stage_counts["chop"] < len(vv)   # the bad pixels were not used
