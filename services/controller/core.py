@@ -147,6 +147,8 @@ class ControllerCore:
               check_linear: bool = True) -> Tolerance:
         Delays(tau_i, tau_o, 0.0)
         max_tau_s = 5 * entry.design.T if max_tau_s == 0 else max_tau_s
+        if math.isfinite(max_tau_s) and max_tau_s > 20 * entry.design.T:
+            raise InvalidArgument(f"max_tau_s must be <= 20 T = {20 * entry.design.T:g} s, got {max_tau_s:g}")
         tolerance = 1e-3 * entry.design.T if tolerance == 0 else tolerance
         if math.isfinite(max_tau_s) and math.isfinite(tolerance) and tolerance > 0 and max_tau_s / tolerance > 1e6:
             raise InvalidArgument("max_tau_s / tolerance must be <= 1e6")

@@ -186,7 +186,13 @@ def linear_spectral_radius(tracker, delays: Delays, substeps: int = 100) -> floa
     else:
         op = spla.LinearOperator((dim, dim), matvec=apply, dtype=float)
         v0 = np.random.default_rng(0).normal(size=dim)
-        vals = spla.eigs(op, k=4, which="LM", v0=v0, return_eigenvectors=False, tol=1e-10, maxiter=5000)
+        try:
+            vals = spla.eigs(op, k=4, which="LM", v0=v0, return_eigenvectors=False, tol=1e-10, maxiter=5000)
+        except spla.ArpackNoConvergence as e:
+            if len(e.eigenvalues) == 0 and dim > 4000:
+                raise
+            vals = e.eigenvalues if len(e.eigenvalues) else np.linalg.eigvals(
+                np.column_stack([apply(c) for c in np.eye(dim)]))
         rho = float(np.abs(vals).max())
     tracker.reset()
     return rho

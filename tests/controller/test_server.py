@@ -127,3 +127,11 @@ def test_bad_simulate_and_unknown_ids(stub):
     assert code == grpc.StatusCode.NOT_FOUND
     code, _ = _code(stub.Identify, pb.IdentifyRequest(sample_time=-1))
     assert code == grpc.StatusCode.INVALID_ARGUMENT
+
+
+def test_bad_sweep_bounds(stub):
+    code, details = _code(stub.ToleranceSweep, pb.ToleranceSweepRequest(design=pb.DesignRequest(), max_tau_s=1.0))
+    assert code == grpc.StatusCode.INVALID_ARGUMENT and "20 T" in details
+    code, _ = _code(stub.ToleranceSweep, pb.ToleranceSweepRequest(design=pb.DesignRequest(), max_tau_s=0.01,
+                                                                  tolerance=0.02))
+    assert code == grpc.StatusCode.INVALID_ARGUMENT
