@@ -126,3 +126,19 @@ def test_onnx_bad_model_and_decode(tmp_path: Path) -> None:
         decode(np.zeros((1, 3, 2)), 0.5, "v5")
     img, s, px, py = letterbox(np.zeros((96, 128, 3), np.uint8), 64)
     assert img.shape == (64, 64, 3) and s == 0.5 and (px, py) == (0, 8)
+
+
+def test_factory_builds_every_detector(tmp_path: Path) -> None:
+    from services.perception.factory import make_detector
+    from services.perception.options import PerceptionOptions
+
+    path = build(tmp_path / "tiny.onnx", _rows("v8"), 64, "v8")
+    det = make_detector(PerceptionOptions(detector="onnx", onnx_model=str(path),
+                                          onnx_input_size=64))
+    assert isinstance(det, OnnxYoloDetector) and det.input_size == 64
+    assert isinstance(make_detector(PerceptionOptions(detector="geometric")), GeometricDetector)
+    assert isinstance(make_detector(PerceptionOptions()), GroundTruthDetector)
+    with pytest.raises(ConfigError, match="onnx_model"):
+        make_detector(PerceptionOptions(detector="onnx"))
+    with pytest.raises(ConfigError, match="detector must be"):
+        PerceptionOptions(detector="yolo")
