@@ -412,11 +412,8 @@ class Machine:
             if err.code == "INVALID_ARGUMENT":
                 raise Fail(f"arm refused the grasp pose: {err.message}") from err
             raise
-        if not m.reached and np.all(np.isfinite(m.q)):
-            short = float(np.abs(m.q - self.targets.grasp).max())
-            if short <= self.options.grasp_tolerance:  # stopped by contact: close anyway
-                self.q = m.q
-                return
+        if self._stopped_by_contact(m, self.targets.grasp):  # close anyway
+            return
         self._motion(m, "grasp pose", task=True)
 
     def _close(self) -> Generator[Call[Any], Any, None]:
@@ -442,6 +439,16 @@ class Machine:
         if not self.holding:
             raise Fail(f"object not held after the lift (gripper at {g.position:.2f})")
 
+    def _stopped_by_contact(self, m: Motion, target: np.ndarray) -> bool:
+        """A motion towards contact (grasp, release on the table) that stopped within
+        ``grasp_tolerance`` of its target did its job."""
+        if m.reached or not np.all(np.isfinite(m.q)):
+            return m.reached
+        if float(np.abs(m.q - target).max()) <= self.options.grasp_tolerance:
+            self.q = m.q
+            return True
+        return False
+
     def _by_opening(self) -> bool:
         return self.proposal is not None and self.proposal.grip_by_opening
 
@@ -451,7 +458,8 @@ class Machine:
             m: Motion = yield self.cell.move_j(t.place_above, timeout=self.remaining())
             self._motion(m, "above the place area")
             m = yield self.cell.move_j(t.place, timeout=self.remaining())
-            self._motion(m, "release pose")
+            if not self._stopped_by_contact(m, t.place):  # the object touched down
+                self._motion(m, "release pose")
             return
         m = yield self.cell.move_j(self.poses.place, timeout=self.remaining())
         self._motion(m, "place pose")
