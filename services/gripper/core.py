@@ -203,7 +203,8 @@ class GripperBackend(abc.ABC):
         self._connected = False
         self._seq = 0
         self._latest: GripperState | None = None
-        self._in_motion = False
+        self._motions = 0  # commands running or waiting for the link
+        self._motions_lock = threading.Lock()
 
     # -- public API ---------------------------------------------------------------
     @property
@@ -241,13 +242,15 @@ class GripperBackend(abc.ABC):
         return self.command(cmd, timeout)
 
     def command(self, cmd: Command, timeout: float | None = None) -> GripperState:
-        with self.lock:
-            self._require_connected()
-            self._in_motion = True
-            try:
+        with self._motions_lock:
+            self._motions += 1  # before taking the link: peek() must not queue behind us
+        try:
+            with self.lock:
+                self._require_connected()
                 return self._stamp(self._execute(cmd, timeout))
-            finally:
-                self._in_motion = False
+        finally:
+            with self._motions_lock:
+                self._motions -= 1
 
     def state(self) -> GripperState:
         with self.lock:
@@ -258,7 +261,7 @@ class GripperBackend(abc.ABC):
         """A fresh state when the link is free; during a motion, the last state the
         driver observed while polling (so a state stream shows the hand moving)."""
         latest = self._latest
-        if self._in_motion and latest is not None:
+        if self._motions and latest is not None:
             return latest
         return self.state()
 
