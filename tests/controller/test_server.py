@@ -135,3 +135,23 @@ def test_bad_sweep_bounds(stub):
     code, _ = _code(stub.ToleranceSweep, pb.ToleranceSweepRequest(design=pb.DesignRequest(), max_tau_s=0.01,
                                                                   tolerance=0.02))
     assert code == grpc.StatusCode.INVALID_ARGUMENT
+
+
+def test_closed_loop_over_grpc_matches_in_process_simulation(stub):
+    """The plant runs here, the tracker in the server, one Step stream: same trajectory as simulate()."""
+    from services.controller.client import StepSession
+    from services.controller.core import ControllerCore
+    from services.controller.plant import Delays, FineGridPlant
+
+    d = stub.Design(pb.DesignRequest(kind=pb.DESIGN_KIND_DELAY_COMPENSATING, tau_i=0.005, tau_o=0.003), timeout=30)
+    delays, K = Delays(0.005, 0.003, 0.0012), 100
+    p = FineGridPlant(0.01, K, delays)
+    with StepSession(stub, d.design_id, timeout=60) as s:
+        for k in range(K):
+            u = s.step(p.output(k), cl.reference_type1(k * 0.01 + d.reference_preview))
+            p.apply(k, u)
+            p.advance(k + 1)
+    _, entry = ControllerCore().design(kind="delay_compensating", tau_i=0.005, tau_o=0.003)
+    ref = cl.simulate(entry.tracker(), delays, 1, K * 0.01)
+    np.testing.assert_allclose(p.X[:: p.M][:, [0, 2]], ref.y, rtol=0, atol=1e-12)
+    assert np.abs(ref.y).max() > 0.2
