@@ -26,6 +26,7 @@ synthetic dataset and reports width / accuracy / latency (slow: minutes per widt
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import subprocess
@@ -38,6 +39,7 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+RESULTS_DIR = ROOT / "benchmarks" / "results"
 PAPER_MS_PER_EPOCH = {"cnn": 17.0, "min_pnet": 215.0, "obb": 25.0}
 N_POINTS = 3000
 
@@ -48,6 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tradeoff", action="store_true", help="train Min-PNet widths (slow)")
     p.add_argument("--tradeoff-samples", type=int, default=160)
     p.add_argument("--tradeoff-epochs", type=int, default=40)
+    p.add_argument("--tradeoff-net-points", type=int, default=1024,
+                   help="points the trade-off networks see (0 = all 3000)")
+    p.add_argument("--tradeoff-only", action="store_true", help="only the trade-off table")
     p.add_argument("--skip-grpc", action="store_true")
     p.add_argument("--skip-train", action="store_true")
 
@@ -318,12 +323,12 @@ def train_rows(threads: int, quick: bool) -> list[dict[str, Any]]:
 
 # --- width / accuracy / latency trade-off ---------------------------------------------------
 TRADEOFF_WIDTHS = {
-    "paper (64,128,1024) tnet (64,128,1024)": {},
-    "shipped (64,128,256) tnet (32,64,128)": None,  # = SHIPPED_NET
-    "(32,64,128) tnet (16,32,64)": {"widths": [32, 64, 128], "tnet_widths": [16, 32, 64],
-                                    "tnet_mlp": [64, 32], "mlp": [128, 64]},
     "(16,32,64) tnet (8,16,32)": {"widths": [16, 32, 64], "tnet_widths": [8, 16, 32],
                                   "tnet_mlp": [32, 16], "mlp": [64, 32]},
+    "(32,64,128) tnet (16,32,64)": {"widths": [32, 64, 128], "tnet_widths": [16, 32, 64],
+                                    "tnet_mlp": [64, 32], "mlp": [128, 64]},
+    "shipped (64,128,256) tnet (32,64,128)": None,  # = SHIPPED_NET
+    "paper (64,128,1024) tnet (64,128,1024)": {},
 }
 
 
@@ -345,11 +350,14 @@ def tradeoff_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
             t0 = time.perf_counter()
             res = train(ds, TrainConfig(kind="min_pnet", object_class="ball", hand="two_finger",
                                         epochs=args.tradeoff_epochs, patience=args.tradeoff_epochs,
-                                        net=net, progress=False, lr=3e-3))
+                                        net=net, progress=False, lr=3e-3,
+                                        net_points=args.tradeoff_net_points))
             wall = time.perf_counter() - t0
             m = loaded_from_payload(res.payload)
             with torch.inference_mode():
                 _, med, _ = _best_and_median(lambda: m.predict(clouds), args.reps)  # noqa: B023
+                full = loaded_from_payload({**res.payload, "net_points": 0})
+                _, med_full, _ = _best_and_median(lambda: full.predict(clouds), args.reps)  # noqa: B023
             t = res.metrics["test"]
             deg = [v for k, v in t["per_output_mae"].items() if k.endswith("_deg")]
             rows.append({
@@ -360,9 +368,16 @@ def tradeoff_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
                 "test_joint_mae_deg": float(np.mean(deg)),
                 "test_tcp_mm": t["tcp_mm_mean"],
                 "predict_p50_ms": med * 1e3,
+                "net_points": args.tradeoff_net_points,
+                "predict_p50_ms_3000pts": med_full * 1e3,
                 "train_s": wall,
+                "ms_per_epoch": res.metrics["ms_per_epoch"],
                 "epochs": res.metrics["epochs_run"],
+                "n_train": res.metrics["n_train"],
+                "n_test": res.metrics["n_test"],
             })
+            with (RESULTS_DIR / "predictor_tradeoff.jsonl").open("a") as f:
+                f.write(json.dumps(rows[-1]) + "\n")
     return rows
 
 
@@ -405,6 +420,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     torch.set_num_threads(threads)
     reps = 20 if args.quick else args.reps
     load0 = os.getloadavg()[0]
+    if args.tradeoff_only:
+        detail = tradeoff_rows(args)
+        return {"rows": _summary(detail), "detail": detail, "threads": threads,
+                "load_avg_1min_start": load0, "load_avg_1min_end": os.getloadavg()[0]}
     detail = forward_rows(reps, threads)
     if not args.skip_grpc:
         detail += grpc_rows(reps, threads)
@@ -413,6 +432,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if args.tradeoff:
         detail += tradeoff_rows(args)
     shipped = next(r for r in detail if r["section"] == "a_forward" and r["model"] == "min_pnet")
+    # the trade-off table keeps its own file when run alone (--tradeoff-only)
     out: dict[str, Any] = {
         "rows": _summary(detail),
         "detail": detail,

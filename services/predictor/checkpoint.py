@@ -31,6 +31,7 @@ from services.predictor.networks import (
     fuse_batchnorm,
     make_config,
     obb_features_batch,
+    subsample_points,
 )
 from services.predictor.standardize import OUTPUT_KINDS, Standardizer
 
@@ -85,8 +86,10 @@ def make_payload(
     dataset_hash: str,
     metrics: dict[str, Any],
     train_config: dict[str, Any],
+    net_points: int = 0,
 ) -> dict[str, Any]:
     return {
+        "net_points": int(net_points),
         "format": FORMAT_NAME,
         "version": FORMAT_VERSION,
         "kind": kind,
@@ -144,6 +147,8 @@ class LoadedModel:
         self.object_class: str = payload["object_class"]
         self.hand: str = payload["hand"]
         self.num_points: int = int(payload["num_points"])
+        #: points the network sees (0 = all): see networks.subsample_points
+        self.net_points: int = int(payload.get("net_points", 0))
         self.dataset_hash: str = payload["dataset_hash"]
         self.code_version: str = payload["code_version"]
         self.metrics: dict[str, Any] = payload.get("metrics", {})
@@ -192,7 +197,8 @@ class LoadedModel:
             f = obb_features_batch(clouds).astype(np.float32)
             t = torch.from_numpy(f).to(self.device)
         else:
-            t = torch.from_numpy(np.ascontiguousarray(clouds)).to(self.device)
+            sub = subsample_points(clouds, self.net_points)
+            t = torch.from_numpy(np.ascontiguousarray(sub)).to(self.device)
         return (t - self._offset) / self._scale
 
     def forward_standardised(self, clouds: np.ndarray) -> np.ndarray:

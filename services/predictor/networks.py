@@ -342,6 +342,23 @@ def obb_features_batch(clouds: np.ndarray) -> np.ndarray:
     return np.stack([obb_features(c) for c in clouds]) if len(clouds) else np.zeros((0, 12))
 
 
+def subsample_points(clouds: np.ndarray, k: int) -> np.ndarray:
+    """A deterministic, order-independent subset of ``k`` points of each ``(B, N, 3)``
+    cloud: points sorted by (z, x, y), then ``k`` evenly spaced ranks. The same cloud
+    in any point order gives the same subset (distinct points), so a network fed
+    through it stays permutation invariant. ``k <= 0`` or ``k >= N``: unchanged."""
+    c = np.asarray(clouds)
+    n = c.shape[1]
+    if k <= 0 or k >= n:
+        return c
+    ranks = np.linspace(0, n - 1, k).round().astype(np.int64)
+    out = np.empty((c.shape[0], k, 3), dtype=c.dtype)
+    for i, ci in enumerate(c):
+        order = np.lexsort((ci[:, 1], ci[:, 0], ci[:, 2]))
+        out[i] = ci[order[ranks]]
+    return out
+
+
 # --- inference helpers --------------------------------------------------------------------
 def _fold(linear: nn.Linear, bn: nn.BatchNorm1d) -> None:
     scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)

@@ -38,7 +38,13 @@ from eyegrasp.hands import T_FLANGE_TCP
 from eyegrasp.runtime import atomic_write_text
 from services.predictor.checkpoint import InputNorm, make_payload, save_checkpoint
 from services.predictor.dataset import HANDS, OBJECT_CLASSES, Dataset, dataset_hash, load_dataset
-from services.predictor.networks import MODEL_KINDS, build_network, make_config, obb_features_batch
+from services.predictor.networks import (
+    MODEL_KINDS,
+    build_network,
+    make_config,
+    obb_features_batch,
+    subsample_points,
+)
 from services.predictor.standardize import (
     OUTPUT_KINDS,
     OUTPUT_NAMES,
@@ -81,6 +87,9 @@ class TrainConfig:
     #: accumulated; identical to the full batch for networks without batch norm, whose
     #: batches always run whole). Small micro-batches keep activations in cache.
     micro_batch: int = 2
+    #: Points the network sees per cloud (0 = all N): a deterministic, order-independent
+    #: subset (networks.subsample_points), the same at training and inference time.
+    net_points: int = 0
 
     def validate(self) -> None:
         if self.kind not in MODEL_KINDS:
@@ -95,8 +104,8 @@ class TrainConfig:
             raise InvalidArgument(
                 "epochs >= 1, batch_size >= 2, patience >= 1 and micro_batch >= 1 are required"
             )
-        if self.augment_ratio < 0 or self.noise_sigma < 0:
-            raise InvalidArgument("augment_ratio and noise_sigma must be >= 0")
+        if self.augment_ratio < 0 or self.noise_sigma < 0 or self.net_points < 0:
+            raise InvalidArgument("augment_ratio, noise_sigma and net_points must be >= 0")
 
 
 @dataclass
@@ -130,8 +139,10 @@ def augment(
     return np.concatenate([clouds, noisy]), np.concatenate([targets, targets[pick]])
 
 
-def _inputs(kind: str, clouds: np.ndarray) -> np.ndarray:
-    return obb_features_batch(clouds).astype(np.float32) if kind == "obb" else clouds.astype(np.float32)
+def _inputs(kind: str, clouds: np.ndarray, net_points: int = 0) -> np.ndarray:
+    if kind == "obb":
+        return obb_features_batch(clouds).astype(np.float32)
+    return subsample_points(clouds, net_points).astype(np.float32)
 
 
 def _fit_norm(kind: str, x: np.ndarray) -> InputNorm:
@@ -220,7 +231,7 @@ def train(data: Dataset, cfg: TrainConfig) -> TrainResult:
     std = Standardizer.for_output(cfg.output)
     y_tr = targets_of(tr, cfg.output)
     c_tr, y_tr = augment(tr.cloud, y_tr, cfg.augment_ratio, cfg.noise_sigma, cfg.seed + 1)
-    x_tr = _inputs(cfg.kind, c_tr)
+    x_tr = _inputs(cfg.kind, c_tr, cfg.net_points)
     norm = _fit_norm(cfg.kind, x_tr)
 
     def to_x(a: np.ndarray) -> torch.Tensor:
@@ -230,8 +241,9 @@ def train(data: Dataset, cfg: TrainConfig) -> TrainResult:
         return torch.from_numpy(std.forward(a).astype(np.float32))
 
     X_tr, Y_tr = to_x(x_tr), to_y(y_tr)
-    X_va, Y_va = to_x(_inputs(cfg.kind, va.cloud)), to_y(targets_of(va, cfg.output))
-    X_te = to_x(_inputs(cfg.kind, te.cloud))
+    X_va = to_x(_inputs(cfg.kind, va.cloud, cfg.net_points))
+    Y_va = to_y(targets_of(va, cfg.output))
+    X_te = to_x(_inputs(cfg.kind, te.cloud, cfg.net_points))
 
     net_cfg = make_config(cfg.kind, **cfg.net)
     net = build_network(cfg.kind, net_cfg)
@@ -302,6 +314,7 @@ def train(data: Dataset, cfg: TrainConfig) -> TrainResult:
         dataset_hash=dataset_hash(sub),
         metrics=metrics,
         train_config={**asdict(cfg), "split": list(cfg.split)},
+        net_points=cfg.net_points if cfg.kind != "obb" else 0,
     )
     return TrainResult(payload, hist, metrics, net)
 
@@ -408,6 +421,12 @@ def train_cli(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", default="models", help="folder for checkpoints, curves, results")
     p.add_argument("--registry", default=None, help="registry file (default OUT/registry.json)")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument(
+        "--net-points",
+        type=int,
+        default=0,
+        help="points the CNN / Min-PNet see per cloud (0 = all; 1024 trains ~3x faster)",
+    )
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
 
@@ -446,6 +465,7 @@ def train_cli(argv: Sequence[str] | None = None) -> int:
                 augment_ratio=args.augment_ratio,
                 noise_sigma=args.noise_sigma,
                 net=net_overrides(kind, _parse_net(args.net)),
+                net_points=args.net_points,
                 progress=not args.no_progress,
             )
             try:

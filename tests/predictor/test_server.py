@@ -248,3 +248,62 @@ def test_unknown_option_is_refused(tiny_models):
     ctx = make_context("predictor", cell, address="127.0.0.1:0", options={"regsitry": "x"})
     with pytest.raises(Exception, match="regsitry"):
         build(ctx)
+
+
+def test_streamed_cloud_is_cached_and_predicted(tiny_models, tiny_dataset):
+    from services.predictor.server import PredictorOptions, PredictorServicer
+
+    ds = load_dataset(tiny_dataset)
+    p = Predictor.from_registry(tiny_models)
+    sv = PredictorServicer(p, PredictorOptions(publish=True, cache_size=2))
+    oc = perception_pb2.ObjectCloud(cloud_id="z1", detection=perception_pb2.Detection(object_class=BALL),
+                                    cloud=cloud_to_proto(ds.cloud[1], "base"))
+    cid, pred = sv.on_cloud(oc.SerializeToString())
+    assert cid == "z1" and pred is not None
+    assert pred.model_id.startswith("min_pnet/ball/two_finger")
+    np.testing.assert_allclose(list(pred.joints.position),
+                               p.predict(ds.cloud[1], "ball", "two_finger").joints, atol=1e-6)
+    # cached for cloud_id lookups without perception; the cache is bounded
+    assert sv._fetch("z1").cloud_id == "z1"
+    for k in ("z2", "z3"):
+        sv.on_cloud(perception_pb2.ObjectCloud(cloud_id=k, cloud=oc.cloud).SerializeToString())
+    assert sv.cache.get("z1") is None and sv.cache.get("z3") is not None
+    # a cloud the models cannot take is logged, not raised into the Zenoh thread
+    bad = perception_pb2.ObjectCloud(cloud_id="z4", detection=perception_pb2.Detection(object_class=BALL),
+                                     cloud=cloud_to_proto(ds.cloud[1][:5], "base"))
+    assert sv.on_cloud(bad.SerializeToString()) == ("z4", None)
+
+
+@pytest.mark.process
+def test_service_process_starts_serves_and_stops_on_sigterm(tiny_models, tiny_dataset, tmp_path):
+    import re
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    cfg = tmp_path / "cell.toml"
+    cfg.write_text((root / "configs" / "fake_cell.toml").read_text()
+                   + f'\n[services.predictor.options]\nregistry = "{tiny_models}"\n')
+    proc = subprocess.Popen([sys.executable, "-m", "services.predictor", "--config", str(cfg),
+                             "--address", "127.0.0.1:0"], cwd=root, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        line = proc.stdout.readline()
+        m = re.search(r"listening on (\S+)", line)
+        assert m, line + proc.stderr.read()
+        ch = grpc.insecure_channel(m.group(1))
+        h = health_pb2_grpc.HealthStub(ch).Check(health_pb2.HealthCheckRequest(service=""),
+                                                 timeout=30, wait_for_ready=True)
+        assert h.status == health_pb2.HealthCheckResponse.SERVING
+        res = predictor_pb2_grpc.PredictorServiceStub(ch).Predict(
+            _req(load_dataset(tiny_dataset).cloud[0]), timeout=10)
+        assert len(res.joints.position) == 6
+        ch.close()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

@@ -249,3 +249,22 @@ def test_synthetic_labels_are_consistent(tiny_dataset):
     for i in range(len(ds)):
         T = kinematics.fk(ds.joints[i], T_FLANGE_TCP[str(ds.hand[i])])
         np.testing.assert_allclose(T, ds.tcp[i], atol=1e-9)
+
+
+def test_net_points_subset_is_consistent_and_order_independent(tiny_dataset, tmp_path):
+    from services.predictor.networks import subsample_points
+
+    ds = load_dataset(tiny_dataset)
+    rng = np.random.default_rng(0)
+    c = ds.cloud[:2]
+    sub = subsample_points(c, 16)
+    assert sub.shape == (2, 16, 3)
+    shuffled = np.stack([x[rng.permutation(len(x))] for x in c])
+    np.testing.assert_array_equal(subsample_points(shuffled, 16), sub)
+    assert subsample_points(c, 0) is c or np.array_equal(subsample_points(c, 0), c)
+    res = train(ds, TrainConfig(kind="min_pnet", object_class="ball", hand="two_finger", epochs=2,
+                                net=TINY_NET["min_pnet"], progress=False, net_points=16))
+    save_checkpoint(tmp_path / "m.pt", res.payload)
+    m = load_network(tmp_path / "m.pt")
+    assert m.net_points == 16 and m.num_points == NPTS  # takes N-point clouds, sees 16
+    np.testing.assert_array_equal(m.predict(c), m.predict(shuffled))  # service-level invariance
