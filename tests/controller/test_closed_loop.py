@@ -28,19 +28,22 @@ def test_fine_grid_matches_exact_discrete_loop_without_delays(design):
     np.testing.assert_allclose(fine.u, exact.u, rtol=1e-9, atol=1e-6)  # torques are O(1e3) N m
 
 
-def test_compensating_loop_equals_delay_free_loop_shifted_by_tau_i(design):
+@pytest.mark.parametrize("ti, to", [(TI, TO), (1.3 * T, 0.45 * T), (0.0, 0.7 * T), (2.0 * T, 0.0)])
+def test_compensating_loop_equals_delay_free_loop_shifted_by_tau_i(design, ti, to):
     A, B, _ = linearize()
-    tr = DelayCompensatingTracker(design, TI, TO, lag_compensation=False)
-    p = FineGridPlant(T, 200, Delays(TI, TO, 0), linear=(A, B))
+    tr = DelayCompensatingTracker(design, ti, to, lag_compensation=False)
+    p = FineGridPlant(T, 200, Delays(ti, to, 0), linear=(A, B))
     tr.reset()
     for k in range(200):
-        u = tr.step(p.output(k), cl.reference_type1((k + 1) * T + TI))
+        u = tr.step(p.output(k), cl.reference_type1((k + 1) * T + ti))
         p.apply(k, u)
         p.advance(k + 1)
-    ex = cl.exact_discrete_loop(cl.PaperTracker(design), lambda t: cl.reference_type1(np.asarray(t) + TI), 2.0)
-    q = p.X[50::100][:, [0, 2]]  # x(kT + tau_i), tau_i = 50 fine steps
+    ex = cl.exact_discrete_loop(cl.PaperTracker(design), lambda t: cl.reference_type1(np.asarray(t) + ti), 2.0)
+    shift = round(ti / T * 100)
+    q = p.X[shift::100][:, [0, 2]]  # x(kT + tau_i)
+    K = len(q) - 1
     assert np.abs(ex.y).max() > 0.3
-    np.testing.assert_allclose(q[:199], ex.y[:199], rtol=0, atol=1e-10)
+    np.testing.assert_allclose(q[:K], ex.y[:K], rtol=0, atol=1e-10)
 
 
 def test_references_are_defined_and_distinct():

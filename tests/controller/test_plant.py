@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from eyegrasp.errors import InvalidArgument
 from services.controller import _kernel
@@ -99,3 +101,16 @@ def test_bad_plant_arguments_rejected():
     p = FineGridPlant(0.01, 10)
     with pytest.raises(InvalidArgument, match="in order"):
         p.apply(1, np.zeros(2))
+
+
+@needs_c
+@settings(max_examples=25, deadline=None)
+@given(ti=st.floats(0, 0.025), to=st.floats(0, 0.025), ts=st.floats(0, 0.025), seed=st.integers(0, 2**16),
+       coriolis=st.sampled_from(["paper", "energy"]))
+def test_c_kernel_matches_python_for_any_delays(ti, to, ts, seed, coriolis):
+    """Integer, fractional, sub-step and multi-sample delays: the C kernel is the Python algorithm."""
+    u = np.random.default_rng(seed).normal(0, 0.45, (4, 2))
+    kw = dict(substeps=10, coriolis=coriolis)
+    yc = simulate_inputs(u, 0.01, Delays(ti, to, ts), use_c=True, **kw)
+    yp = simulate_inputs(u, 0.01, Delays(ti, to, ts), use_c=False, **kw)
+    np.testing.assert_allclose(yc, yp, rtol=0, atol=1e-14)
