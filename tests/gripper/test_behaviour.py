@@ -140,17 +140,15 @@ BAD = [
 ]
 
 
-@pytest.mark.parametrize(("method", "request_msg"), BAD, ids=[f"{m}-{i}" for i, (m, _) in
-                                                                   enumerate(BAD)])
-def test_bad_input_is_rejected_and_nothing_moves(served: Served, method: str,
-                                                 request_msg) -> None:
+def test_bad_input_is_rejected_and_nothing_moves(served: Served) -> None:
     served.stub.MoveTo(gripper_pb2.MoveToRequest(position=0.3, speed=1.0), timeout=T)
     before_cmds = served.rig.device_commands()
     before = served.stub.GetState(gripper_pb2.GetGripperStateRequest(), timeout=T)
-    with pytest.raises(grpc.RpcError) as ei:
-        getattr(served.stub, method)(request_msg, timeout=T)
-    assert ei.value.code() == grpc.StatusCode.INVALID_ARGUMENT
-    assert ei.value.details()  # says what is wrong
+    for method, request_msg in BAD:
+        with pytest.raises(grpc.RpcError) as ei:
+            getattr(served.stub, method)(request_msg, timeout=T)
+        assert ei.value.code() == grpc.StatusCode.INVALID_ARGUMENT, (method, request_msg)
+        assert ei.value.details()  # says what is wrong
     after = served.stub.GetState(gripper_pb2.GetGripperStateRequest(), timeout=T)
     assert served.rig.device_commands() == before_cmds
     assert math.isclose(after.position, before.position, abs_tol=1e-3)
