@@ -118,3 +118,71 @@ def test_write_flange_camera_into_config(tmp_path: Path) -> None:
     bare.write_text('[cell]\nname = "x"\n')
     write_flange_camera(bare, X_TRUE)
     assert "T_flange_camera" in tomllib.loads(bare.read_text())["services"]["perception"]["options"]
+
+
+@pytest.mark.slow
+def test_calibrate_cli_against_arm_and_camera_services(tmp_path: Path) -> None:
+    """`eyegrasp calibrate --write` over real gRPC: an ArmService stand-in that moves
+    instantly, and a SimService stand-in whose wrist camera renders the board from the
+    arm's current pose with a known T_flange_camera."""
+    from eyegrasp import convert
+    from eyegrasp.service import Bundle, create_server, service_name
+    from eyegrasp.v1 import arm_pb2, arm_pb2_grpc, sim_pb2, sim_pb2_grpc
+    from services.perception.cli import calibrate_main
+    from services.perception.frame import Frame
+    from services.perception.frame_proto import frame_to_proto
+
+    K = d435_intrinsics()
+    state = {"q": Q_REF.copy()}
+    # the CLI aims at where the nominal camera's optical axis meets the table (z = 0)
+    T_bc0 = fk(Q_REF) @ T_FLANGE_CAMERA_DEFAULT
+    z = T_bc0[:3, 2]
+    hit = T_bc0[:3, 3] + (-T_bc0[2, 3] / z[2]) * z
+    T_board = tf.make_T(tf.rot_z(0.2), hit - tf.rot_z(0.2) @ BOARD.centre)
+
+    class Arm(arm_pb2_grpc.ArmServiceServicer):
+        def GetState(self, request, context):  # type: ignore[no-untyped-def]
+            return arm_pb2.ArmState(joints=convert.joints_to_proto(state["q"]))
+
+        def MoveJ(self, request, context):  # type: ignore[no-untyped-def]
+            state["q"] = np.array(request.q)
+            return arm_pb2.MotionResult(state=self.GetState(None, None), reached=True)
+
+    class Sim(sim_pb2_grpc.SimServiceServicer):
+        def GetScene(self, request, context):  # type: ignore[no-untyped-def]
+            return sim_pb2.SceneInfo()
+
+        def Capture(self, request, context):  # type: ignore[no-untyped-def]
+            T = fk(state["q"]) @ X_TRUE
+            rgb = render_board(9, 6, 0.03, T_board, T, K, supersample=2)
+            f = Frame(rgb=rgb, depth=np.ones((480, 640), np.float32), intrinsics=K,
+                      joints=state["q"], T_base_camera=T, source="sim")
+            return frame_to_proto(f)
+
+    servers = []
+    try:
+        addrs = {}
+        for name, add, svc, pb2, sname in (
+                ("arm", arm_pb2_grpc.add_ArmServiceServicer_to_server, Arm(), arm_pb2,
+                 "ArmService"),
+                ("sim", sim_pb2_grpc.add_SimServiceServicer_to_server, Sim(), sim_pb2,
+                 "SimService")):
+            server, port, health = create_server(
+                "127.0.0.1:0", Bundle([(add, svc)], [service_name(pb2, sname)]))
+            health.set_serving(True)
+            servers.append(server)
+            addrs[name] = f"127.0.0.1:{port}"
+        cfg = tmp_path / "cell.toml"
+        cfg.write_text(f'[cell]\nname = "cal"\n\n[services.sim]\naddress = "{addrs["sim"]}"\n'
+                       f'\n[services.arm]\naddress = "{addrs["arm"]}"\n'
+                       '\n[services.perception]\nbackend = "sim"\n')
+        rc = calibrate_main(["--config", str(cfg), "--poses", "8", "--write"])
+        assert rc == 0
+        data = tomllib.loads(cfg.read_text())
+        X = np.array(data["services"]["perception"]["options"]["T_flange_camera"])
+        dt, dr = pose_error(X, X_TRUE)
+        assert dt < 2e-3 and np.rad2deg(dr) < 0.2
+        np.testing.assert_allclose(state["q"], Q_REF)   # the arm went back where it was
+    finally:
+        for s in servers:
+            s.stop(None)
