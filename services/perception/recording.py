@@ -182,6 +182,14 @@ class RecordingWriter:
         self.folder.mkdir(parents=True, exist_ok=True)
         self.intrinsics, self.depth, self.depth_scale, self.color = (intrinsics, depth,
                                                                      depth_scale, color)
+        old = self.folder / "camera.json"
+        if old.is_file() and any(self.folder.glob("*.depth.*")):
+            prev = _read_json(old)
+            if (Intrinsics.from_dict(prev) != intrinsics
+                    or float(prev.get("depth_scale", 0.001)) != depth_scale):
+                raise InvalidArgument(
+                    f"{self.folder} already holds frames of another camera or depth scale; "
+                    "record into a new folder")
         cam = {"format": FORMAT, **intrinsics.to_dict(), "depth_scale": depth_scale}
         if T_flange_camera is not None:
             cam["T_flange_camera"] = np.asarray(T_flange_camera, float).tolist()

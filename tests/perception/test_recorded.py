@@ -108,3 +108,15 @@ def test_record_cli_from_fake_source(tmp_path: Path) -> None:
     f = src.grab()
     assert f.T_base_camera is not None and len(f.seg_labels) == 2
     assert record_main(["--config", str(cfg), "--out", str(out), "--frames", "0"]) == 2
+
+
+def test_writer_appends_but_refuses_another_camera(tmp_path: Path) -> None:
+    frame, _ = tabletop_scene(0, 1)
+    RecordingWriter(tmp_path, frame.intrinsics, "npy").write(frame)
+    w = RecordingWriter(tmp_path, frame.intrinsics, "npy")
+    assert w.write(frame) == "000001"
+    from services.perception.frame import Intrinsics
+
+    other = Intrinsics(640, 480, 500.0, 500.0, 319.5, 239.5)
+    with pytest.raises(InvalidArgument, match="another camera"):
+        RecordingWriter(tmp_path, other, "npy")
