@@ -141,10 +141,16 @@ class GrpcCell:
         if missing:
             raise ValueError(f"GrpcCell needs channels for {missing}")
         self.channels = channels
+        self._factory: Callable[[str], grpc.Channel] | None = None
+        self._addresses: dict[str, str] = {}
         self.send_cloud = send_cloud
         # direct_sim: arm and gripper commands go straight to the SimService (same
         # semantics, one hop less), e.g. for data collection with an in-process sim.
         self.direct_sim = direct_sim
+        self._stubs(channels)
+
+    def _stubs(self, channels: dict[str, grpc.Channel]) -> None:
+        self.channels = channels
         self.arm = arm_pb2_grpc.ArmServiceStub(channels["arm"]) if "arm" in channels else None
         self.gripper = (gripper_pb2_grpc.GripperServiceStub(channels["gripper"])
                         if "gripper" in channels else None)
@@ -158,9 +164,25 @@ class GrpcCell:
         """Channels to the services of an ``eyegrasp.config.CellConfig`` (TLS as configured)."""
         from eyegrasp.service import channel
 
-        chans = {n: channel(cell.address_of(n), cell) for n in SERVICES
-                 if n in cell.services and cell.services[n].enabled}
-        return cls(chans, **kw)
+        addresses = {n: cell.address_of(n) for n in SERVICES
+                     if n in cell.services and cell.services[n].enabled}
+
+        def factory(address: str) -> grpc.Channel:
+            return channel(address, cell)
+
+        obj = cls({n: factory(a) for n, a in addresses.items()}, **kw)
+        obj._factory, obj._addresses = factory, addresses
+        return obj
+
+    def reconnect(self) -> None:
+        """Fresh channels (after a service restart a channel may sit in its reconnect
+        backoff for seconds, failing calls fast with UNAVAILABLE)."""
+        if self._factory is None:
+            return
+        old = self.channels
+        self._stubs({n: self._factory(a) for n, a in self._addresses.items()})
+        for ch in old.values():
+            ch.close()
 
     def close(self) -> None:
         for ch in self.channels.values():

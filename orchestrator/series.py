@@ -130,18 +130,38 @@ def run_series(specs: Sequence[TrialSpec], cell: Any, options: TrialOptions, fol
             bar.set_postfix(grasp=f"{ok}/{len(report.results)}", last=r.final_state)
             if r.faulted:
                 log.warning("trial %d faulted in %s: %s", spec.index, r.failed_state, r.reason)
-                if supervisor is not None and not supervisor.wait_all_serving(
-                        recover_timeout, required):
-                    failed = [n for n, s in supervisor.status().items()
-                              if s["phase"] != Phase.SERVING.value
-                              and (required is None or n in required)]
-                    report.aborted = (f"services {failed} not SERVING {recover_timeout:g} s after "
-                                      f"a fault in trial {spec.index}; stopping the series")
-                    log.error(report.aborted)
-                    break
+                if supervisor is not None:
+                    why = recover(supervisor, required, recover_timeout)
+                    if why:
+                        report.aborted = f"{why} after a fault in trial {spec.index}; " \
+                                         "stopping the series"
+                        log.error(report.aborted)
+                        break
+                if hasattr(cell, "reconnect"):
+                    cell.reconnect()
     finally:
         bar.close()
     return report
+
+
+def recover(supervisor: Supervisor, required: Sequence[str] | None, timeout: float) -> str:
+    """After a faulted trial: every required service SERVING again, by the supervisor
+    (a crash loop fails fast) and by a live health Watch on its address (which also
+    covers a crash the supervisor has not processed yet). "" or why not."""
+    from eyegrasp.service import wait_for_serving
+
+    deadline = time.monotonic() + timeout
+    names = list(required) if required is not None else supervisor.names
+    status = supervisor.status()
+    for n in names:
+        if not wait_for_serving(status[n]["address"],
+                                timeout=max(0.1, deadline - time.monotonic())):
+            return f"{n} not SERVING on {status[n]['address']} within {timeout:g} s"
+    if not supervisor.wait_all_serving(max(0.1, deadline - time.monotonic()), names):
+        bad = [n for n, st in supervisor.status().items()
+               if n in names and st["phase"] != Phase.SERVING.value]
+        return f"services {bad} not SERVING within {timeout:g} s"
+    return ""
 
 
 # --- tables -------------------------------------------------------------------------
