@@ -45,6 +45,8 @@ class Rig:
     # Width that the hand stalls on (m) and the expected fault substring.
     object_width: float = 0.0
     fault_text: str = ""
+    # An object gripped from the inside (two-finger hands whose device models it).
+    set_inside: Callable[[float], None] | None = None
 
 
 def _fake_rig(hand: str) -> Rig:
@@ -53,6 +55,7 @@ def _fake_rig(hand: str) -> Rig:
     width = 0.06 if hand == "two_finger" else 0.07
     return Rig(
         name=f"fake-{hand}", backend=b, set_object=b.set_object_width,
+        set_inside=b.set_inside_width if hand == "two_finger" else None,
         inject_fault=lambda: b.inject_fault("overcurrent"), clear_fault=b.clear_fault,
         unplug=b.unplug, plug=b.plug, device_commands=lambda: len(b.commands),
         object_width=width, fault_text="overcurrent",
@@ -118,6 +121,7 @@ def _robotiq_rig() -> Rig:
     return Rig(
         name="robotiq2f85", backend=b,
         set_object=lambda w: _closure_rig_object(b, w, 255, dev.set_object_count),
+        set_inside=lambda w: _closure_rig_object(b, w, 255, dev.set_inside_count),
         inject_fault=lambda: dev.inject_fault(0x0E), clear_fault=dev.clear_fault,
         unplug=dev.cut, plug=dev.mend, device_commands=lambda: dev.m.go_commands,
         teardown=dev.close, object_width=0.06, fault_text="overcurrent",
@@ -133,6 +137,10 @@ def _urcap_rig() -> Rig:
         with dev.model.lock:
             dev.model.contact_count = c
 
+    def set_inside_count(c: int | None) -> None:
+        with dev.model.lock:
+            dev.model.inside_count = c
+
     def fault(code: int) -> None:
         with dev.model.lock:
             dev.model.flt = code
@@ -142,6 +150,7 @@ def _urcap_rig() -> Rig:
     return Rig(
         name="robotiq_urcap", backend=b,
         set_object=lambda w: _closure_rig_object(b, w, 255, set_count),
+        set_inside=lambda w: _closure_rig_object(b, w, 255, set_inside_count),
         inject_fault=lambda: fault(0x0E), clear_fault=lambda: fault(0),
         unplug=dev.stop, plug=dev.start, device_commands=lambda: dev.model.go_commands,
         teardown=dev.stop, object_width=0.06, fault_text="overcurrent",
@@ -156,6 +165,7 @@ def _xeg_rig() -> Rig:
     return Rig(
         name="xeg32", backend=b,
         set_object=lambda w: _closure_rig_object(b, w, 3200, dev.set_object_travel),
+        set_inside=lambda w: _closure_rig_object(b, w, 3200, dev.set_inside_travel),
         inject_fault=lambda: dev.inject_alarm(3), clear_fault=dev.clear_alarm,
         unplug=dev.cut, plug=dev.mend, device_commands=lambda: dev.m.move_commands,
         teardown=dev.close, object_width=0.06, fault_text="alarm",

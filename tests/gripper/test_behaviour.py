@@ -80,6 +80,22 @@ def test_close_on_object_holds_it(served: Served) -> None:
     assert not st.holding and st.position <= TOL
 
 
+def test_inside_grasp_holds_when_opening_stops_on_the_object(served: Served) -> None:
+    """Two-finger inside grasp (a bowl's rim): Open onto it reports holding, as Close does."""
+    rig = served.rig
+    if rig.set_inside is None:
+        pytest.skip(f"{rig.name}: no inside-grasp model")
+    served.stub.Close(gripper_pb2.CloseRequest(speed=1.0), timeout=T)  # enter closed
+    width = rig.backend.spec.aperture(0.5)  # mid-stroke
+    rig.set_inside(width)
+    st = served.stub.Open(gripper_pb2.OpenRequest(speed=1.0), timeout=T)
+    assert st.holding and not st.moving, st
+    assert math.isclose(st.aperture, width, abs_tol=APERTURE_TOL)
+    assert math.isclose(st.position, 0.5, abs_tol=TOL)
+    st = served.stub.Close(gripper_pb2.CloseRequest(speed=1.0), timeout=T)  # release
+    assert not st.holding and st.position >= 1 - TOL
+
+
 def test_move_to(served: Served) -> None:
     st = served.stub.MoveTo(gripper_pb2.MoveToRequest(position=0.4, speed=1.0), timeout=T)
     assert math.isclose(st.position, 0.4, abs_tol=TOL), st

@@ -123,8 +123,9 @@ def test_xeg_homes_at_connect_and_sends_the_mapped_registers(xeg) -> None:
     writes = [f for f in dev.frames_in if f[1] == 0x10]
     # expert move: FC16 at 0x0640, 4 registers [3200 (32.00 mm), 40 mm/s, 40 %, start]
     assert rtu("01 10 06 40 00 04 08 0C 80 00 28 00 28 00 01") in writes
-    # plain move back open: FC16 at 0x0630, [0, 80 mm/s, start]
-    assert writes[-1] == rtu("01 10 06 30 00 03 06 00 00 00 50 00 01")
+    # open: also an expert move (default force 50 %, so inside grasps grip):
+    # FC16 at 0x0640, [0, 80 mm/s, 50 %, start]
+    assert writes[-1] == rtu("01 10 06 40 00 04 08 00 00 00 50 00 32 00 01")
     assert x.force_percent(0.75) == 75 and x.speed_mm_s(0.001) == 1
 
 

@@ -1,4 +1,5 @@
-"""In-process fake hand: kinematic closing on an object of configurable width.
+"""In-process fake hand: kinematic closing on an object of configurable width (and, for
+two-finger hands, opening onto an object gripped from the inside).
 
 Time is virtual: a command advances the fake's own clock by the motion's duration
 (distance / speed, ``HandSpec.full_stroke_s`` per full stroke at speed 1) and
@@ -28,6 +29,7 @@ class FakeBackend(GripperBackend):
         self._plugged = True
         self._clock = 0.0
         self.commands: list[Command] = []  # every command that reached the "device"
+        self._inside_width = 0.0
         self.set_object_width(object_width)
 
     # -- fault injection (test API) -------------------------------------------------
@@ -36,6 +38,14 @@ class FakeBackend(GripperBackend):
             raise InvalidArgument(f"object width must be >= 0, got {width}")
         with self.lock:
             self._object_width = float(width)
+
+    def set_inside_width(self, width: float) -> None:
+        """An object gripped from the inside (a bowl's rim or bore): opening stalls when
+        the aperture reaches ``width`` (0 = none)."""
+        if not width >= 0:
+            raise InvalidArgument(f"inside width must be >= 0, got {width}")
+        with self.lock:
+            self._inside_width = float(width)
 
     def inject_fault(self, text: str) -> None:
         with self.lock:
@@ -77,8 +87,11 @@ class FakeBackend(GripperBackend):
         start, target = self._position, cmd.position
         contact = self.contact_closure()
         end, holding = target, False
+        inside = self.spec.closure_at_width(self._inside_width) if self.spec.has_aperture else None
         if target > start and contact is not None and start <= contact < target:
             end, holding = contact, True
+        elif target < start and inside is not None and target < inside <= start:
+            end, holding = inside, True  # inside grasp: the opening jaws stop on the object
         self._clock += abs(end - start) * self.spec.full_stroke_s / cmd.speed
         self._position = end
         self._holding = holding

@@ -19,7 +19,8 @@ here (the fake device imports them, so the tests follow).
                             bit0 ready (homed), bit1 moving, bit2 in position,
                             bit3 gripping (stopped on an object with force), bit4 alarm
 
-Open uses the plain move; Close and MoveTo the expert move with the force. An un-homed
+Every motion uses the expert move with the force (Open with the default force, so an
+inside grasp grips); the plain move 0x0630 is not used. An un-homed
 gripper is reset (homed) on the first motion command, never at connect or from the
 health probe. Force
 fractions below the device minimum of 40 % are raised to 40 %. Holding = bit3.
@@ -139,11 +140,10 @@ class Xeg32Backend(GripperBackend):
         if not bits & B_READY:
             self._home()
         travel = round(cmd.position * TRAVEL_MAX)
-        if cmd.action == "open":
-            self._io(self.link.write, REG_MOVE, [travel, speed_mm_s(cmd.speed), 1])
-        else:
-            self._io(self.link.write, REG_EXPERT,
-                     [travel, speed_mm_s(cmd.speed), force_percent(cmd.force), 1])
+        # Every motion is an expert move with force, so that opening onto an object held
+        # from the inside grips it as closing does (the plain move 0x0630 has no force).
+        self._io(self.link.write, REG_EXPERT,
+                 [travel, speed_mm_s(cmd.speed), force_percent(cmd.force), 1])
         limit = self.motion_timeout_s if timeout is None else min(timeout, self.motion_timeout_s)
         deadline = time.monotonic() + limit
         while True:

@@ -31,6 +31,7 @@ class Robotiq2F85Model(RegisterModel):
         self.obj = rq.OBJ_AT_POSITION
         self.flt = 0
         self.contact_count: int | None = None
+        self.inside_count: int | None = None  # opening stops here (inside grasp)
         self._act_started = 0.0
         self._t = time.monotonic()
         self.go_commands = 0
@@ -49,19 +50,24 @@ class Robotiq2F85Model(RegisterModel):
             if self.obj == rq.OBJ_MOVING:
                 self.obj = rq.OBJ_AT_POSITION
             return
-        if self.obj in (rq.OBJ_CONTACT_CLOSING, rq.OBJ_CONTACT_OPENING) and err > 0:
-            return  # still squeezing the object
+        if (self.obj == rq.OBJ_CONTACT_CLOSING and err > 0) or \
+                (self.obj == rq.OBJ_CONTACT_OPENING and err < 0):
+            return  # still pressing on the object
         step = max(-rate * dt, min(rate * dt, err))
         new = self.pos + step
         c = self.contact_count
         if c is not None and step > 0 and self.pos <= c < new:
             self.pos, self.obj = float(c), rq.OBJ_CONTACT_CLOSING
             return
+        ci = self.inside_count
+        if ci is not None and step < 0 and new < ci <= self.pos:
+            self.pos, self.obj = float(ci), rq.OBJ_CONTACT_OPENING
+            return
         self.pos = new
         self.obj = rq.OBJ_AT_POSITION if abs(self.pr - new) < 1e-9 else rq.OBJ_MOVING
 
     def _current(self) -> int:
-        if self.obj == rq.OBJ_CONTACT_CLOSING:
+        if self.obj in (rq.OBJ_CONTACT_CLOSING, rq.OBJ_CONTACT_OPENING):
             return 10 + round(50 * self.fr / 255)
         return 10 if self.obj == rq.OBJ_MOVING else 0
 
@@ -112,6 +118,11 @@ class FakeRobotiq2F85(FakeModbusDevice):
         with self.m.lock:
             self.m._advance()
             self.m.contact_count = count
+
+    def set_inside_count(self, count: int | None) -> None:
+        with self.m.lock:
+            self.m._advance()
+            self.m.inside_count = count
 
     def inject_fault(self, code: int = 0x0E) -> None:
         with self.m.lock:

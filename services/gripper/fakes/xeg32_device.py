@@ -38,6 +38,7 @@ class Xeg32Model(RegisterModel):
         self.expert = False
         self.alarm = 0
         self.contact_travel: int | None = None
+        self.inside_travel: int | None = None  # opening stops here (inside grasp)
         self.move_commands = 0
         self._t = time.monotonic()
 
@@ -52,8 +53,10 @@ class Xeg32Model(RegisterModel):
         step = max(-self.speed * dt, min(self.speed * dt, err))
         new = self.travel + step
         c = self.contact_travel
-        if c is not None and step > 0 and self.travel <= c < new:
-            self.travel, self.moving = float(c), False
+        ci = self.inside_travel
+        if (c is not None and step > 0 and self.travel <= c < new) or \
+                (ci is not None and step < 0 and new < ci <= self.travel):
+            self.travel, self.moving = float(c if step > 0 else ci), False  # type: ignore[arg-type]
             self.gripping, self.inpos = self.expert, not self.expert
             return
         self.travel = new
@@ -109,6 +112,11 @@ class FakeXeg32(FakeModbusDevice):
         with self.m.lock:
             self.m._advance()
             self.m.contact_travel = travel
+
+    def set_inside_travel(self, travel: int | None) -> None:
+        with self.m.lock:
+            self.m._advance()
+            self.m.inside_travel = travel
 
     def inject_alarm(self, code: int = 3) -> None:
         with self.m.lock:
