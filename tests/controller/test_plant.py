@@ -114,3 +114,28 @@ def test_c_kernel_matches_python_for_any_delays(ti, to, ts, seed, coriolis):
     yc = simulate_inputs(u, 0.01, Delays(ti, to, ts), use_c=True, **kw)
     yp = simulate_inputs(u, 0.01, Delays(ti, to, ts), use_c=False, **kw)
     np.testing.assert_allclose(yc, yp, rtol=0, atol=1e-14)
+
+
+def test_without_a_compiler_the_python_integrator_gives_the_same_run(tmp_path):
+    """EYEGRASP_NO_CKERNEL=1 (or no cc) selects the pure-Python path in a fresh process."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    code = ("import json, numpy as np\n"
+            "from services.controller import _kernel\n"
+            "from services.controller.plant import Delays, simulate_inputs\n"
+            "u = np.random.default_rng(5).normal(0, 0.45, (5, 2))\n"
+            "y = simulate_inputs(u, 0.01, Delays(0.005, 0.003, 0.0013), substeps=20)\n"
+            "print(json.dumps({'reason': _kernel.reason(), 'y': y.tolist()}))\n")
+    env = {**os.environ, "EYEGRASP_NO_CKERNEL": "1", "PYTHONPATH": str(root), "OMP_NUM_THREADS": "1"}
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True,
+                         timeout=120, check=True)
+    doc = json.loads(out.stdout.strip().splitlines()[-1])
+    assert "EYEGRASP_NO_CKERNEL" in doc["reason"]
+    u = np.random.default_rng(5).normal(0, 0.45, (5, 2))
+    y = simulate_inputs(u, 0.01, Delays(0.005, 0.003, 0.0013), substeps=20)
+    np.testing.assert_allclose(np.array(doc["y"]), y, rtol=0, atol=1e-14)
