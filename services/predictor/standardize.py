@@ -39,6 +39,8 @@ TCP_RANGE = (
     np.array([-0.85, -0.85, -0.20, -np.pi, -np.pi, -np.pi]),
     np.array([0.85, 0.85, 1.00, np.pi, np.pi, np.pi]),
 )
+#: Narrowest data-fitted range per output (rad for joints; m, rad for the TCP).
+MIN_SPAN = {"joints": np.full(6, 0.1), "tcp": np.array([0.02, 0.02, 0.02, 0.1, 0.1, 0.1])}
 OUTPUT_NAMES = {
     "joints": ("base", "shoulder", "elbow", "wrist1", "wrist2", "wrist3"),
     "tcp": ("x", "y", "z", "rx", "ry", "rz"),
@@ -65,6 +67,20 @@ class Standardizer:
         if output == "tcp":
             return cls(*TCP_RANGE)
         raise InvalidArgument(f"output must be one of {OUTPUT_KINDS}, got {output!r}")
+
+    @classmethod
+    def from_data(cls, y: np.ndarray, output: str, margin: float = 0.1) -> Standardizer:
+        """Ranges fitted to training labels: ``[min - m, max + m]`` per output with
+        ``m = margin * (max - min)``, at least ``MIN_SPAN`` wide and clipped to the
+        arm's working range (the Table 2 ranges). ``--norm data`` in training."""
+        y = np.asarray(y, dtype=np.float64)
+        if y.ndim != 2 or y.shape[1] != 6 or len(y) == 0:
+            raise InvalidArgument(f"labels must have shape (n, 6), got {y.shape}")
+        arm = cls.for_output(output)
+        lo, hi = y.min(axis=0), y.max(axis=0)
+        mid = (lo + hi) / 2
+        half = np.maximum((hi - lo) * (0.5 + margin), MIN_SPAN[output] / 2)
+        return cls(np.maximum(mid - half, arm.lo), np.minimum(mid + half, arm.hi))
 
     def forward(self, y: np.ndarray) -> np.ndarray:
         return 2.0 * (np.asarray(y, dtype=np.float64) - self.lo) / (self.hi - self.lo) - 1.0

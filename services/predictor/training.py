@@ -90,6 +90,9 @@ class TrainConfig:
     #: Points the network sees per cloud (0 = all N): a deterministic, order-independent
     #: subset (networks.subsample_points), the same at training and inference time.
     net_points: int = 0
+    #: Output standardisation: "arm" (Table 2: the arm's working range, the paper's
+    #: choice) or "data" (ranges fitted to the training labels, Standardizer.from_data).
+    norm: str = "arm"
 
     def validate(self) -> None:
         if self.kind not in MODEL_KINDS:
@@ -104,6 +107,8 @@ class TrainConfig:
             raise InvalidArgument(
                 "epochs >= 1, batch_size >= 2, patience >= 1 and micro_batch >= 1 are required"
             )
+        if self.norm not in ("arm", "data"):
+            raise InvalidArgument(f"norm must be 'arm' or 'data', got {self.norm!r}")
         if self.augment_ratio < 0 or self.noise_sigma < 0 or self.net_points < 0:
             raise InvalidArgument("augment_ratio, noise_sigma and net_points must be >= 0")
 
@@ -228,8 +233,12 @@ def train(data: Dataset, cfg: TrainConfig) -> TrainResult:
         )
     torch.manual_seed(cfg.seed)
     tr, va, te = sub.split(cfg.seed, cfg.split)
-    std = Standardizer.for_output(cfg.output)
     y_tr = targets_of(tr, cfg.output)
+    std = (
+        Standardizer.for_output(cfg.output)
+        if cfg.norm == "arm"
+        else Standardizer.from_data(y_tr, cfg.output)
+    )
     c_tr, y_tr = augment(tr.cloud, y_tr, cfg.augment_ratio, cfg.noise_sigma, cfg.seed + 1)
     x_tr = _inputs(cfg.kind, c_tr, cfg.net_points)
     norm = _fit_norm(cfg.kind, x_tr)
@@ -421,6 +430,8 @@ def train_cli(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", default="models", help="folder for checkpoints, curves, results")
     p.add_argument("--registry", default=None, help="registry file (default OUT/registry.json)")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--norm", choices=("arm", "data"), default="arm",
+                   help="output standardisation: Table 2 arm ranges or fitted to the labels")
     p.add_argument(
         "--net-points",
         type=int,
@@ -466,6 +477,7 @@ def train_cli(argv: Sequence[str] | None = None) -> int:
                 noise_sigma=args.noise_sigma,
                 net=net_overrides(kind, _parse_net(args.net)),
                 net_points=args.net_points,
+                norm=args.norm,
                 progress=not args.no_progress,
             )
             try:

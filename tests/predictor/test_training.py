@@ -268,3 +268,17 @@ def test_net_points_subset_is_consistent_and_order_independent(tiny_dataset, tmp
     m = load_network(tmp_path / "m.pt")
     assert m.net_points == 16 and m.num_points == NPTS  # takes N-point clouds, sees 16
     np.testing.assert_array_equal(m.predict(c), m.predict(shuffled))  # service-level invariance
+
+
+def test_data_fitted_standardisation():
+    rng = np.random.default_rng(0)
+    y = np.c_[rng.uniform(-0.5, 0.3, 50), rng.uniform(-1.6, -1.1, 50), rng.uniform(1.5, 2.4, 50),
+              rng.uniform(-2.3, -1.8, 50), np.full(50, -np.pi / 2), rng.uniform(-1.9, -1.7, 50)]
+    s = Standardizer.from_data(y, "joints")
+    z = s.forward(y)
+    assert np.all(np.abs(z) <= 1 / 1.2 + 1e-9)  # 10 % margin on each side
+    assert z[:, 0].max() - z[:, 0].min() == pytest.approx(2 / 1.2)
+    np.testing.assert_allclose(s.hi[4] - s.lo[4], 0.1)  # constant output: minimum span
+    np.testing.assert_allclose(s.inverse(z), y, atol=1e-12)
+    with pytest.raises(InvalidArgument):
+        Standardizer.from_data(np.zeros((0, 6)), "joints")
