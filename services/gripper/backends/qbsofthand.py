@@ -215,9 +215,11 @@ class QbSoftHandBackend(GripperBackend):
 
     # -- motion -------------------------------------------------------------------------
     def _set_reference(self, ticks: int) -> None:
+        # The reply carrying the same command is the acknowledgment (as in qbrobotics'
+        # API); only an explicit ACK_ERROR payload is a refusal.
         ack = self._transact(self._ack_cmd, qb.pack_int16s([ticks, 0]))
-        if ack[:1] != bytes([qb.ACK_OK]):
-            raise FailedPrecondition(f"{self._where()}: set-inputs not acknowledged ({ack!r})")
+        if ack[:1] == bytes([qb.ACK_ERROR]):
+            raise FailedPrecondition(f"{self._where()}: set-inputs refused (ACK_ERROR)")
 
     def _execute(self, cmd: Command, timeout: float | None) -> GripperState:
         assert self.limits is not None
