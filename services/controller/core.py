@@ -138,9 +138,8 @@ class ControllerCore:
 
     def simulate(self, entry: DesignEntry, delays: Delays, ref: int, duration: float, *, saturate: bool = False,
                  coriolis: str = "paper", diverge_threshold: float = 0.0) -> Result:
-        kw = {} if diverge_threshold == 0 else {"diverge_threshold": diverge_threshold}
         return simulate(entry.tracker(), delays, ref, self._duration(duration), saturate=saturate,
-                        coriolis=coriolis, **kw)
+                        coriolis=coriolis, diverge_threshold=math.pi / 2 if diverge_threshold == 0 else diverge_threshold)
 
     def sweep(self, entry: DesignEntry, tau_i: float, tau_o: float, ref: int, duration: float, *,
               max_tau_s: float = 0.0, tolerance: float = 0.0, coriolis: str = "paper",
