@@ -96,6 +96,7 @@ class FakeURController:
         self.T_flange_tcp = np.eye(4)
         self.slider = 1.0
         self.programs_received = 0
+        self.motions: list[tuple[str, float]] = []
         self.scripts: list[str] = []
         self.errors: list[str] = []
         self.dashboard_log: list[str] = []
@@ -288,7 +289,10 @@ class FakeURController:
     def _wait_motion(self, prog: _Program, mid: int) -> None:
         while True:
             res = self.model.wait(mid, 0.05)
-            if res is not None or prog.cancelled.is_set():
+            if res is not None:
+                self.motions.append(res)  # (reason, exact controller-time duration)
+                return
+            if prog.cancelled.is_set():
                 return
 
     def _execute(self, prog: _Program, st: urscript.Statement) -> None:

@@ -4,6 +4,8 @@ GetScene), a kinematic arm (services/arm/model.py) behind it, cancellation stops
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from eyegrasp import convert, hands
@@ -22,6 +24,8 @@ class ScriptedSim(sim_pb2_grpc.SimServiceServicer):
         self.hand = hand
         self.T_ft = hands.T_FLANGE_TCP[hand]
         self.calls: list[str] = []
+        #: set once a motion call has started moving the arm
+        self.moving = threading.Event()
 
     def _state(self) -> arm_pb2.ArmState:
         s = self.model.sample()
@@ -37,6 +41,7 @@ class ScriptedSim(sim_pb2_grpc.SimServiceServicer):
         prof = trapezoid_for_duration(path.length, t) if t > 0 else trapezoid(path.length, v, a)
         mid = self.model.start(path, prof)
         context.add_callback(lambda: self.model.stop(8.0))
+        self.moving.set()
         while (res := self.model.wait(mid, 0.25)) is None:
             pass
         reason, duration = res
@@ -46,6 +51,7 @@ class ScriptedSim(sim_pb2_grpc.SimServiceServicer):
 
     def ArmMoveJ(self, request, context):
         self.calls.append("ArmMoveJ")
+        self.moving.clear()
         q = convert.joints_from_values(request.q, "MoveJ target")
         q0 = self.model.sample().q
         return self._run(JointPath.joint_line(q0, q), request.speed or DEFAULT_JOINT_SPEED,
@@ -53,6 +59,7 @@ class ScriptedSim(sim_pb2_grpc.SimServiceServicer):
 
     def ArmMoveL(self, request, context):
         self.calls.append("ArmMoveL")
+        self.moving.clear()
         T = convert.pose_from_proto(request.pose)
         path = linear_joint_path(self.model.sample().q, T, self.T_ft)
         return self._run(path, request.speed or 0.25, request.acceleration or 1.2, request.time,

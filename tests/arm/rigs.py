@@ -9,15 +9,14 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from concurrent import futures
 from dataclasses import dataclass, field
 from typing import Any
 
 import grpc
 import numpy as np
 
-from eyegrasp.service import Health, create_server
-from eyegrasp.v1 import arm_pb2, arm_pb2_grpc, sim_pb2_grpc
+from eyegrasp.service import Bundle, Health, create_server, service_name
+from eyegrasp.v1 import arm_pb2, arm_pb2_grpc, sim_pb2, sim_pb2_grpc
 from services.arm.core import Arm, ArmBackend
 from services.arm.options import ArmOptions
 from services.arm.server import build_bundle
@@ -41,6 +40,8 @@ class Rig:
     #: the state feed shows the arm moving (the sim answers only between calls)
     live_state_in_motion: bool = True
     controller: Any = None
+    #: blocks until the controller has started moving (None: follow the state feed)
+    wait_started: Callable[[], bool] | None = None
     _stops: list[Callable[[], None]] = field(default_factory=list)
 
     def state(self) -> arm_pb2.ArmState:
@@ -97,11 +98,10 @@ class _SimServer:
         self.start()
 
     def start(self) -> None:
-        server = grpc.server(futures.ThreadPoolExecutor(max_workers=8))
-        sim_pb2_grpc.add_SimServiceServicer_to_server(self.sim, server)
-        self.port = server.add_insecure_port(f"127.0.0.1:{self.port}")
-        server.start()
-        self.server = server
+        bundle = Bundle(servicers=[(sim_pb2_grpc.add_SimServiceServicer_to_server, self.sim)],
+                        service_names=[service_name(sim_pb2, "SimService")])
+        self.server, self.port, health = create_server(f"127.0.0.1:{self.port}", bundle)
+        health.set_serving(True)
 
     def stop(self) -> None:
         if self.server is not None:
@@ -124,6 +124,7 @@ def make_sim(options: ArmOptions) -> Rig:
         disconnect=srv.stop, reconnect=srv.start,
         motions_seen=lambda: sim.calls.count("ArmMoveJ") + sim.calls.count("ArmMoveL"),
         can_clear_protective_stop=False, live_state_in_motion=False,
+        wait_started=lambda: sim.moving.wait(10),
     )
     rig._stops = [ch.close, *stops, srv.stop]
     return rig

@@ -66,7 +66,10 @@ def _map(e: grpc.RpcError, what: str) -> Exception:
         return InvalidArgument(detail)
     if code == grpc.StatusCode.FAILED_PRECONDITION:
         return FailedPrecondition(detail)
-    return Unavailable(f"{detail} ({code.name})")
+    if code in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED,
+                grpc.StatusCode.CANCELLED):
+        return Unavailable(f"{detail} ({code.name})")
+    return RuntimeError(f"{detail} ({code.name})")  # a sim bug: INTERNAL, not "down"
 
 
 class SimArm(ArmBackend):
@@ -83,6 +86,8 @@ class SimArm(ArmBackend):
         self._stub = sim_pb2_grpc.SimServiceStub(self._channel)
         self._scaling = 1.0
         self._in_motion = threading.Event()
+        self._stop_requested = threading.Event()
+        self._wake: threading.Event | None = None
         self._last: ArmStatus | None = None
         self._seq = 0
         self._lock = threading.Lock()
@@ -119,14 +124,37 @@ class SimArm(ArmBackend):
         return self._status(self._unary("GetArmState", arm_pb2.GetArmStateRequest()))  # type: ignore[arg-type]
 
     def _motion(self, method: str, request: object, expected: float) -> MotionOutcome:
+        """Run one sim motion call. A stop (or an abort by a caller that went away)
+        cancels the call, so the sim aborts the motion even if it had not started it
+        yet when the stop came; the final state is read once the sim is free again."""
         timeout = self.options.sim_timeout_s + 3.0 * expected / self._scaling
+        wake = threading.Event()
+        self._stop_requested.clear()
+        self._wake = wake
         self._in_motion.set()
         try:
-            r = self._unary(method, request, timeout)
+            fut = getattr(self._stub, method).future(request, timeout=timeout)
+            fut.add_done_callback(lambda _f: wake.set())
+            while not fut.done() and not self._stop_requested.is_set():
+                wake.wait(timeout)
+            if not fut.done():
+                fut.cancel()
+            try:
+                r = fut.result()
+            except grpc.FutureCancelledError:
+                r = None
+            except grpc.RpcError as e:
+                if e.code() != grpc.StatusCode.CANCELLED:
+                    raise _map(e, method) from None
+                r = None
         finally:
             self._in_motion.clear()
-        st = self._status(r.state)  # type: ignore[attr-defined]
-        return MotionOutcome(st, r.reached, r.duration, r.reason)  # type: ignore[attr-defined]
+            self._wake = None
+        if r is None:  # cancelled by a stop: the sim aborted the motion
+            st = self.state()
+            return MotionOutcome(st, False, 0.0, "stopped")
+        st = self._status(r.state)
+        return MotionOutcome(st, r.reached, r.duration, r.reason)
 
     def _scaled(self, v: float, a: float, t: float) -> tuple[float, float, float]:
         s = self._scaling
@@ -147,6 +175,11 @@ class SimArm(ArmBackend):
         return self._motion("ArmMoveL", req, prof.duration)
 
     def stop(self, deceleration: float) -> ArmStatus:
+        if self._in_motion.is_set():
+            self._stop_requested.set()
+            wake = self._wake
+            if wake is not None:
+                wake.set()
         msg = self._unary("ArmStop", arm_pb2.StopRequest(deceleration=deceleration))
         if self._in_motion.is_set():
             # the motion call returns by itself; keep the state it will report

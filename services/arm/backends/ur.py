@@ -25,6 +25,7 @@ import socket
 import struct
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -102,6 +103,8 @@ class URArm(ArmBackend):
         self.stale_after = stale_after
         self._cond = threading.Condition()
         self._sample: _Sample | None = None
+        #: the last 4 s of packages: motion tracking looks at every one of them
+        self._history: deque[_Sample] = deque(maxlen=500)
         self._last_rx = 0.0
         self._seq = 0
         self._connected = False
@@ -255,6 +258,7 @@ class URArm(ArmBackend):
                         stamp=d["timestamp"], seq=self._seq, backend=self.name,
                     )
                     self._sample = _Sample(st, d[RECIPE[-2]], d[RECIPE[-1]])
+                    self._history.append(self._sample)
                     self._last_rx = time.monotonic()
                     self._cond.notify_all()
         except (OSError, ConnectionError, rtde.ProtocolError, struct.error) as e:
@@ -330,39 +334,50 @@ class URArm(ArmBackend):
         self._latest()
         self._send(script)
         t_start: float | None = None
+        t_done: float | None = None
         timeout = 3.0 * expected / max(self.state().speed_scaling, 1e-3) + 5.0
         deadline = time.monotonic() + timeout
-        seq = -1
+        seq = self._latest().status.seq - 1
         while True:
-            smp = self._latest()
-            st = smp.status
-            if st.seq != seq:
+            self._latest()  # raises Unavailable when the controller is gone
+            with self._cond:
+                new = [x for x in self._history if x.status.seq > seq]
+            for smp in new:
+                st = smp.status
                 seq = st.seq
-                if t_start is None and smp.started == pid:
+                # the motion starts when the arm first moves (or the program is done)
+                # after this program started: the controller's planning time is not
+                # part of the motion
+                if t_start is None and smp.started == pid and (
+                    float(np.abs(st.qd).max()) >= STILL or smp.done == pid
+                ):
                     t_start = st.stamp
+                if t_start is not None and t_done is None and (
+                    float(np.abs(st.qd).max()) < STILL or smp.done == pid
+                ):
+                    t_done = st.stamp  # the joints stand still again: the motion ended
                 if st.safety_mode == SafetyMode.PROTECTIVE_STOP:
                     return self._outcome(st, q_target, t_start, "protective stop")
                 still = float(np.abs(st.qd).max()) < STILL
                 if st.runtime_state == RuntimeState.STOPPED and still:
                     if smp.done == pid:
-                        return self._outcome(st, q_target, t_start, "")
+                        return self._outcome(st, q_target, t_start, "", t_done)
                     if smp.done > pid:
                         return self._outcome(st, q_target, t_start, "stopped")
-                    if t_start is not None and smp.done != pid:
-                        return self._outcome(st, q_target, t_start, "program ended early")
             left = deadline - time.monotonic()
             if left <= 0:
                 raise DeadlineExceeded(
                     f"UR controller did not finish program {pid} within {timeout:.1f} s "
-                    f"(runtime_state {st.runtime_state}, messages {self.messages[-3:]})")
+                    f"(messages {self.messages[-3:]})")
             self.wait_state(seq, min(left, 0.5))
 
     def _outcome(self, st: ArmStatus, q_target: np.ndarray, t_start: float | None,
-                 reason: str) -> MotionOutcome:
+                 reason: str, t_end: float | None = None) -> MotionOutcome:
         reached = reason == "" and float(np.abs(st.q - q_target).max()) <= self.options.goal_tolerance
         if reason == "" and not reached:
             reason = "target not reached"
-        duration = st.stamp - t_start if t_start is not None else 0.0
+        end = st.stamp if t_end is None else t_end
+        duration = end - t_start if t_start is not None else 0.0
         return MotionOutcome(st, reached, duration, reason)
 
     def move_j(self, cmd: MoveJCommand) -> MotionOutcome:
