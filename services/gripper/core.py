@@ -28,6 +28,7 @@ import abc
 import contextlib
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 from eyegrasp.errors import InvalidArgument
@@ -205,6 +206,7 @@ class GripperBackend(abc.ABC):
         self._latest: GripperState | None = None
         self._motions = 0  # commands running or waiting for the link
         self._motions_lock = threading.Lock()
+        self._should_stop: Callable[[], bool] | None = None
 
     # -- public API ---------------------------------------------------------------
     @property
@@ -241,13 +243,21 @@ class GripperBackend(abc.ABC):
                            **self._defaults())
         return self.command(cmd, timeout)
 
-    def command(self, cmd: Command, timeout: float | None = None) -> GripperState:
+    def command(self, cmd: Command, timeout: float | None = None,
+                should_stop: Callable[[], bool] | None = None) -> GripperState:
+        """Run ``cmd``. ``should_stop`` is polled by drivers during the motion; when it
+        turns true (the client cancelled) they halt the hand where it is and raise
+        :class:`~eyegrasp.errors.Aborted`."""
         with self._motions_lock:
             self._motions += 1  # before taking the link: peek() must not queue behind us
         try:
             with self.lock:
                 self._require_connected()
-                return self._stamp(self._execute(cmd, timeout))
+                self._should_stop = should_stop
+                try:
+                    return self._stamp(self._execute(cmd, timeout))
+                finally:
+                    self._should_stop = None
         finally:
             with self._motions_lock:
                 self._motions -= 1
@@ -290,6 +300,11 @@ class GripperBackend(abc.ABC):
         self._seq += 1
         self._latest = replace(state, seq=self._seq, backend=self.name)
         return self._latest
+
+    def _stop_requested(self) -> bool:
+        """Drivers poll this in their motion loops (see :meth:`command`)."""
+        fn = self._should_stop
+        return fn is not None and fn()
 
     def _observe(self, state: GripperState) -> None:
         """Drivers call this with each state polled during a motion (see :meth:`peek`)."""

@@ -109,7 +109,9 @@ class GripperServicer(gripper_pb2_grpc.GripperServiceServicer):
 
     def _move(self, cmd: Command, context: grpc.ServicerContext) -> gripper_pb2.GripperState:
         timeout = self._timeout(context)
-        return self._guard(lambda: self.backend.command(cmd, timeout))
+        # A client that cancels (or disconnects) stops the hand where it is: ABORTED.
+        return self._guard(lambda: self.backend.command(
+            cmd, timeout, should_stop=lambda: not context.is_active()))
 
     # -- RPCs --------------------------------------------------------------------------
     def Open(self, request: gripper_pb2.OpenRequest,

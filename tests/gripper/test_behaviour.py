@@ -217,3 +217,24 @@ def test_get_state_during_a_motion_answers_without_waiting_for_it() -> None:
             mid_motion.append(st.moving and not fut.done())
         assert fut.result().position >= 1 - TOL
         assert any(mid_motion), "no GetState answered mid-motion"
+
+
+@pytest.mark.parametrize("rig_name", ["qbsofthand", "robotiq2f85", "xeg32", "robotiq_urcap"])
+def test_cancelled_close_stops_the_hand_where_it_is(rig_name: str) -> None:
+    for s in serve_rig(RIG_FACTORIES[rig_name]()):
+        before = s.rig.device_commands()
+        fut = s.stub.Close.future(gripper_pb2.CloseRequest(speed=0.1), timeout=T)
+        req = gripper_pb2.GetGripperStateRequest()
+        while not (st := s.stub.GetState(req, timeout=T)).moving or st.position < 0.05:
+            assert not fut.done(), "the close finished before it could be cancelled"
+        fut.cancel()
+        # the driver halts within a poll period; wait for the device to settle
+        for _ in range(500):
+            st = s.stub.GetState(req, timeout=T)
+            if not st.moving:
+                break
+        assert not st.moving
+        again = s.stub.GetState(req, timeout=T)
+        assert st.position < 0.9 and math.isclose(again.position, st.position, abs_tol=0.01), \
+            (st.position, again.position)
+        assert s.rig.device_commands() > before

@@ -30,7 +30,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from eyegrasp.errors import DeadlineExceeded, FailedPrecondition, Unavailable
+from eyegrasp.errors import Aborted, DeadlineExceeded, FailedPrecondition, Unavailable
 from services.gripper.backends import qbproto as qb
 from services.gripper.core import Command, GripperBackend, GripperState, HandSpec, MotionWatch
 from services.gripper.options import GripperOptions
@@ -252,6 +252,9 @@ class QbSoftHandBackend(GripperBackend):
             if frac >= 1.0 and verdict != "moving":
                 self._last_ticks = ticks
                 return self._state(ticks, current, active, moving=False)
+            if self._stop_requested():
+                self._set_reference(ticks)  # stop where it is
+                raise Aborted(f"{self._where()}: motion cancelled at {self._closure(ticks):.3f}")
             if t > limit:
                 self._set_reference(ticks)  # stop where it is
                 raise DeadlineExceeded(f"{self._where()}: motion to {cmd.position:.3f} not done "

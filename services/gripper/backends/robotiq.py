@@ -30,7 +30,7 @@ import time
 from collections.abc import Callable
 from typing import Any, TypeVar
 
-from eyegrasp.errors import DeadlineExceeded, FailedPrecondition, Unavailable
+from eyegrasp.errors import Aborted, DeadlineExceeded, FailedPrecondition, Unavailable
 from services.gripper.backends.modbus_link import ModbusLink
 from services.gripper.core import Command, GripperBackend, GripperState, HandSpec
 from services.gripper.options import GripperOptions
@@ -154,6 +154,11 @@ class Robotiq2F85Backend(GripperBackend):
     def _read_state(self) -> GripperState:
         return self._to_state(self._status())
 
+    def _halt(self, s: dict[str, int], cmd: Command) -> None:
+        """Stop where the fingers are: request the current position."""
+        self._io(self.link.write, OUTPUT, command_registers(
+            True, True, s["gPO"], round(cmd.speed * 255), round(cmd.force * 255)))
+
     def _execute(self, cmd: Command, timeout: float | None) -> GripperState:
         s = self._status()
         if fault := fault_text(s):
@@ -173,7 +178,11 @@ class Robotiq2F85Backend(GripperBackend):
             # Done once the request echo shows our target and the object status settled.
             if s["gPR"] == pos and s["gOBJ"] != OBJ_MOVING:
                 return self._to_state(s)
+            if self._stop_requested():
+                self._halt(s, cmd)
+                raise Aborted(f"{self.link.where()}: motion cancelled at gPO={s['gPO']}")
             if time.monotonic() > deadline:
+                self._halt(s, cmd)
                 raise DeadlineExceeded(f"{self.link.where()}: motion to {cmd.position:.3f} not "
                                        f"done within {limit:.2f} s (gPO={s['gPO']})")
             time.sleep(self.poll_period_s)  # device poll period

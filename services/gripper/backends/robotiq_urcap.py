@@ -13,7 +13,7 @@ from __future__ import annotations
 import socket
 import time
 
-from eyegrasp.errors import DeadlineExceeded, FailedPrecondition, Unavailable
+from eyegrasp.errors import Aborted, DeadlineExceeded, FailedPrecondition, Unavailable
 from services.gripper.backends import robotiq as rq
 from services.gripper.core import Command, GripperBackend, GripperState, HandSpec
 from services.gripper.options import GripperOptions
@@ -155,7 +155,10 @@ class RobotiqUrcapBackend(GripperBackend):
             self._observe(GripperState(kind=self.spec.kind, model=self.spec.model, position=p,
                                        aperture=self.spec.aperture(p), moving=True,
                                        stamp=time.time()))
-            if time.monotonic() > deadline:
+            if self._stop_requested() or time.monotonic() > deadline:
+                self._set(POS=round(p * 255), GTO=1)  # stop where it is
+                if self._stop_requested():
+                    raise Aborted(f"{self.where()}: motion cancelled at POS {round(p * 255)}")
                 raise DeadlineExceeded(f"{self.where()}: motion to {cmd.position:.3f} not done "
                                        f"within {limit:.2f} s")
             time.sleep(self.poll_period_s)  # device poll period

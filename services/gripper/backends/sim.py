@@ -17,6 +17,7 @@ from typing import Any
 import grpc
 
 from eyegrasp.errors import (
+    Aborted,
     DeadlineExceeded,
     EyegraspError,
     FailedPrecondition,
@@ -118,6 +119,8 @@ class SimBackend(GripperBackend):
         # waits on a real device, within the sim-time budget and the deadline.
         sim_waited = 0.0
         while state.moving and sim_waited < self.settle_sim_s:
+            if self._stop_requested():
+                raise Aborted("sim gripper motion cancelled by the client")
             left = t_end - time.monotonic()
             if left <= 0:
                 raise DeadlineExceeded(f"sim gripper still moving after {limit:.2f} s")

@@ -33,7 +33,7 @@ import time
 from collections.abc import Callable
 from typing import Any, TypeVar
 
-from eyegrasp.errors import DeadlineExceeded, FailedPrecondition, Unavailable
+from eyegrasp.errors import Aborted, DeadlineExceeded, FailedPrecondition, Unavailable
 from services.gripper.backends.modbus_link import ModbusLink
 from services.gripper.core import Command, GripperBackend, GripperState, HandSpec
 from services.gripper.options import GripperOptions
@@ -156,6 +156,9 @@ class Xeg32Backend(GripperBackend):
                 or (bits & B_INPOS and abs(now - travel) <= self.tolerance * TRAVEL_MAX))
             if done:
                 return self._to_state(bits, now, alarm)
+            if self._stop_requested():
+                self._io(self.link.write, REG_STOP, [1])
+                raise Aborted(f"{self.link.where()}: motion cancelled at travel {now / 100:.2f} mm")
             if time.monotonic() > deadline:
                 self._io(self.link.write, REG_STOP, [1])
                 raise DeadlineExceeded(f"{self.link.where()}: motion to {cmd.position:.3f} not "
