@@ -45,15 +45,6 @@ class PtyDevice:
                 n = os.write(self.master, view)
                 view = view[n:]
 
-    def drain_input(self) -> None:
-        """Discard whatever the host sent and the device has not read yet."""
-        while select.select([self.master], [], [], 0)[0]:
-            try:
-                if not os.read(self.master, 4096):
-                    return
-            except OSError:
-                return
-
     def _run(self) -> None:
         while True:
             r, _, _ = select.select([self.master, self._stop_r], [], [])
