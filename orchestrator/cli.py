@@ -26,9 +26,17 @@ from eyegrasp.config import CellConfig, load_config
 from eyegrasp.errors import EyegraspError
 from orchestrator.options import orchestrator_options
 from orchestrator.runs import StateWriter, latest_run_dir, new_run_dir, read_state, state_path
-from orchestrator.supervisor import (ROOT, Supervisor, SupervisorError, group_alive,
-                                     install_stop_signals, kill_group, pid_exists, specs_for,
-                                     wait_pid_exit)
+from orchestrator.supervisor import (
+    ROOT,
+    Supervisor,
+    SupervisorError,
+    group_alive,
+    install_stop_signals,
+    kill_group,
+    pid_exists,
+    specs_for,
+    wait_pid_exit,
+)
 
 log = logging.getLogger("orchestrator")
 
@@ -65,7 +73,7 @@ def health_of(address: str, timeout: float = 1.0) -> str:
     return health_pb2.HealthCheckResponse.ServingStatus.Name(resp.status)
 
 
-def _print_status(sup_status: dict[str, dict], file=sys.stdout) -> None:  # noqa: ANN001
+def _print_status(sup_status: dict[str, dict], file=sys.stdout) -> None:
     print(f"{'service':<11} {'phase':<12} {'pid':>7} {'restarts':>8}  address", file=file)
     for name, st in sup_status.items():
         print(f"{name:<11} {st['phase']:<12} {st['pid'] or '-':>7} {st['restarts']:>8}  "
@@ -107,7 +115,8 @@ def up_main(argv: Sequence[str]) -> int:
     ready_fd = args.ready_fd
     try:
         try:
-            sup.start()
+            # a predictor without trained models stays NOT_SERVING: report, do not fail
+            sup.start(optional={"predictor"})
         except SupervisorError as exc:
             print(f"eyegrasp up: {exc}", file=sys.stderr)
             if ready_fd is not None:

@@ -24,50 +24,21 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import multiprocessing as mp
 import os
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from orchestrator.cell import HANDS, TRAINING_OBJECTS, TrialSpec
-from orchestrator.trial import TrialOptions, TrialResult, run_trial
+from orchestrator.pool import WorkerCell, run_pool
+from orchestrator.trial import TrialOptions, TrialResult
 
 log = logging.getLogger("orchestrator.collect")
 STATE = "collect_state.json"
-
-_CELL: Any = None  # the worker process's cell
-_LOCAL: Any = None
-_OPTIONS: TrialOptions | None = None
-
-
-def _worker_init(config: str | None, trial_options: TrialOptions) -> None:
-    """Per worker process: one in-process cell (sim + perception)."""
-    global _CELL, _LOCAL, _OPTIONS
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    from eyegrasp.config import load_config
-    from eyegrasp.runtime import limit_threads
-    from orchestrator.local import LocalCell
-
-    limit_threads(1)
-    logging.basicConfig(level=logging.WARNING)
-    cfg = load_config(config)
-    _LOCAL = LocalCell(cfg, ["sim", "perception"], direct_sim=True,
-                       options={"perception": {"publish": False}})
-    _CELL = _LOCAL.start().grpc_cell
-    _OPTIONS = trial_options
-
-
-def _worker_trial(spec: TrialSpec) -> TrialResult:
-    assert _CELL is not None
-    r = run_trial(spec, _CELL, _OPTIONS)
-    r.steps, r.calls, r.snapshot = [], [], None  # keep what crosses the pipe small
-    return r
-
 
 def sample_of(r: TrialResult, source: str = "sim-oracle") -> Any | None:
     """The dataset sample of a trial, or None when it never got a cloud and a grasp."""
@@ -106,81 +77,6 @@ def plan(trials: int, objects: Sequence[str], hands: Sequence[str], seed: int) -
             for i in range(trials)]
 
 
-def _worker_main(config: str | None, topts: TrialOptions, tasks: Any, results: Any) -> None:
-    """A worker process: its own cell; specs in, results out; None stops it."""
-    _worker_init(config, topts)
-    try:
-        while (spec := tasks.get()) is not None:
-            results.put(("start", os.getpid(), spec))
-            try:
-                results.put(("done", os.getpid(), _worker_trial(spec)))
-            except Exception as exc:  # a bug: report it, keep the worker
-                results.put(("error", os.getpid(), (spec, repr(exc))))
-    finally:
-        _LOCAL.stop()
-
-
-def _run_pool(specs: list[TrialSpec], workers: int, config: str | None,
-              topts: TrialOptions) -> Iterator[TrialResult]:
-    """Worker processes (spawned: MuJoCo/EGL must not be forked) fed from a queue. Each
-    stops its cell before exiting; a worker that dies has its trial reported lost."""
-    import queue as queue_mod
-
-    ctx = mp.get_context("spawn")
-    tasks, results = ctx.Queue(), ctx.Queue()
-    for spec in specs:
-        tasks.put(spec)
-    procs = [ctx.Process(target=_worker_main, args=(config, topts, tasks, results),
-                         daemon=True, name=f"collect-{i}") for i in range(workers)]
-    for pr in procs:
-        tasks.put(None)
-        pr.start()
-    in_flight: dict[int, TrialSpec] = {}
-    left = len(specs)
-    try:
-        while left:
-            try:
-                kind, pid, payload = results.get(timeout=5.0)
-            except queue_mod.Empty:
-                dead = [pr for pr in procs if not pr.is_alive() and pr.pid in in_flight]
-                for pr in dead:
-                    spec = in_flight.pop(pr.pid)
-                    log.error("worker %d died (exit %s) in trial %d", pr.pid, pr.exitcode,
-                              spec.index)
-                    left -= 1
-                if not any(pr.is_alive() for pr in procs) and left:
-                    raise RuntimeError(f"all collection workers exited with {left} trials left") from None
-                continue
-            if kind == "start":
-                in_flight[pid] = payload
-            elif kind == "done":
-                in_flight.pop(pid, None)
-                left -= 1
-                yield payload
-            else:
-                spec, err = payload
-                in_flight.pop(pid, None)
-                left -= 1
-                log.error("trial %d raised in worker %d: %s", spec.index, pid, err)
-    finally:
-        for pr in procs:
-            pr.join(timeout=30)
-        for pr in procs:
-            if pr.is_alive():
-                pr.terminate()
-                pr.join(timeout=5)
-
-
-def _run_inline(specs: list[TrialSpec], config: str | None,
-                topts: TrialOptions) -> Iterator[TrialResult]:
-    _worker_init(config, topts)
-    try:
-        for spec in specs:
-            yield _worker_trial(spec)
-    finally:
-        _LOCAL.stop()
-
-
 def collect(out: Path, specs: list[TrialSpec], *, workers: int, config: str | None,
             topts: TrialOptions, shard_size: int = 64, progress: bool = True) -> dict[str, Any]:
     from tqdm import tqdm
@@ -198,8 +94,7 @@ def collect(out: Path, specs: list[TrialSpec], *, workers: int, config: str | No
     no_sample = set(json.loads(state_path.read_text()).get("no_sample", [])) \
         if state_path.exists() else set()
     t0 = time.monotonic()
-    results = (_run_pool(todo, workers, config, topts) if workers > 1
-               else _run_inline(todo, config, topts))
+    results = run_pool(todo, workers, WorkerCell(config=config), topts)
     writer = DatasetWriter(out, shard_size=shard_size)
     bar = tqdm(total=len(todo), desc="collect", unit="trial", disable=not progress,
                file=sys.stderr, dynamic_ncols=True)

@@ -136,8 +136,8 @@ class PredictorSource:
         self.model = model
         self.name = f"predictor:{model}"
 
-    def propose(self, cell, cloud, object_class: str, hand: str,  # noqa: ANN001
-                current: np.ndarray | None, *, timeout: float):  # noqa: ANN201
+    def propose(self, cell, cloud, object_class: str, hand: str,
+                current: np.ndarray | None, *, timeout: float):
         return cell.predict(cloud, object_class, hand, self.model, current, timeout=timeout)
 
 
@@ -148,8 +148,8 @@ class OracleSource:
     name = "oracle"
     model = "oracle"
 
-    def propose(self, cell, cloud, object_class: str, hand: str,  # noqa: ANN001
-                current: np.ndarray | None, *, timeout: float):  # noqa: ANN201
+    def propose(self, cell, cloud, object_class: str, hand: str,
+                current: np.ndarray | None, *, timeout: float):
         return cell.plan_grasp(timeout=timeout)
 
 

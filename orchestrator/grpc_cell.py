@@ -17,12 +17,29 @@ import numpy as np
 
 from eyegrasp import convert
 from eyegrasp.errors import EyegraspError
-from eyegrasp.v1 import (arm_pb2, arm_pb2_grpc, common_pb2, gripper_pb2, gripper_pb2_grpc,
-                         perception_pb2, perception_pb2_grpc, predictor_pb2,
-                         predictor_pb2_grpc, sim_pb2, sim_pb2_grpc)
+from eyegrasp.v1 import (
+    arm_pb2,
+    arm_pb2_grpc,
+    common_pb2,
+    gripper_pb2,
+    gripper_pb2_grpc,
+    perception_pb2,
+    perception_pb2_grpc,
+    predictor_pb2,
+    predictor_pb2_grpc,
+    sim_pb2,
+    sim_pb2_grpc,
+)
 from orchestrator.calls import CallError, DoneCall, FutureCall
-from orchestrator.cell import (CellPoses, CloudReading, GraspProposal, GripperReading,
-                               JudgeReading, Motion, TrialSpec)
+from orchestrator.cell import (
+    CellPoses,
+    CloudReading,
+    GraspProposal,
+    GripperReading,
+    JudgeReading,
+    Motion,
+    TrialSpec,
+)
 
 CLASS_TO_PROTO = {"bottle": common_pb2.OBJECT_CLASS_BOTTLE, "bowl": common_pb2.OBJECT_CLASS_BOWL,
                   "ball": common_pb2.OBJECT_CLASS_BALL, "other": common_pb2.OBJECT_CLASS_OTHER}
@@ -200,7 +217,7 @@ class GrpcCell:
         return None
 
     # --- Cell ---------------------------------------------------------------------------
-    def reset(self, spec: TrialSpec, *, timeout: float):  # noqa: ANN201
+    def reset(self, spec: TrialSpec, *, timeout: float):
         if (no := self._sim_only("sim.Reset")) is not None:
             return no
         req = sim_pb2.ResetRequest(seed=spec.seed, object=spec.object,
@@ -208,51 +225,51 @@ class GrpcCell:
                                    distractors=spec.distractors)
         return self._start("sim.Reset", self.sim.Reset, req, timeout, poses_from_scene)
 
-    def move_j(self, q: np.ndarray, *, timeout: float):  # noqa: ANN201
+    def move_j(self, q: np.ndarray, *, timeout: float):
         req = arm_pb2.MoveJRequest(q=[float(v) for v in q])
         if self.direct_sim:
             return self._start("sim.ArmMoveJ", self.sim.ArmMoveJ, req, timeout, _motion)
         return self._start("arm.MoveJ", self.arm.MoveJ, req, timeout, _motion)
 
-    def move_l(self, T_base_tcp: np.ndarray, *, timeout: float):  # noqa: ANN201
+    def move_l(self, T_base_tcp: np.ndarray, *, timeout: float):
         req = arm_pb2.MoveLRequest(pose=convert.pose_to_proto(T_base_tcp))
         if self.direct_sim:
             return self._start("sim.ArmMoveL", self.sim.ArmMoveL, req, timeout, _motion)
         return self._start("arm.MoveL", self.arm.MoveL, req, timeout, _motion)
 
-    def stop_arm(self, *, timeout: float):  # noqa: ANN201
+    def stop_arm(self, *, timeout: float):
         conv = (lambda s: convert.joints_from_proto(s.joints))  # noqa: E731
         if self.direct_sim:
             return self._start("sim.ArmStop", self.sim.ArmStop, arm_pb2.StopRequest(), timeout,
                                conv)
         return self._start("arm.Stop", self.arm.Stop, arm_pb2.StopRequest(), timeout, conv)
 
-    def _sim_gripper(self, name: str, action: int, timeout: float, force: float = 0.0):  # noqa: ANN202
+    def _sim_gripper(self, name: str, action: int, timeout: float, force: float = 0.0):
         req = sim_pb2.SimGripperCommand(action=action, force=float(force))
         return self._start(name, self.sim.GripperCommand, req, timeout, _gripper)
 
-    def gripper_open(self, *, timeout: float):  # noqa: ANN201
+    def gripper_open(self, *, timeout: float):
         if self.direct_sim:
             return self._sim_gripper("sim.GripperOpen", sim_pb2.SimGripperCommand.ACTION_OPEN,
                                      timeout)
         return self._start("gripper.Open", self.gripper.Open, gripper_pb2.OpenRequest(),
                            timeout, _gripper)
 
-    def gripper_close(self, force: float, *, timeout: float):  # noqa: ANN201
+    def gripper_close(self, force: float, *, timeout: float):
         if self.direct_sim:
             return self._sim_gripper("sim.GripperClose", sim_pb2.SimGripperCommand.ACTION_CLOSE,
                                      timeout, force)
         return self._start("gripper.Close", self.gripper.Close,
                            gripper_pb2.CloseRequest(force=float(force)), timeout, _gripper)
 
-    def gripper_state(self, *, timeout: float):  # noqa: ANN201
+    def gripper_state(self, *, timeout: float):
         if self.direct_sim:
             return self._start("sim.GetGripperState", self.sim.GetGripperState,
                                gripper_pb2.GetGripperStateRequest(), timeout, _gripper)
         return self._start("gripper.GetState", self.gripper.GetState,
                            gripper_pb2.GetGripperStateRequest(), timeout, _gripper)
 
-    def capture(self, object_class: str, *, timeout: float):  # noqa: ANN201
+    def capture(self, object_class: str, *, timeout: float):
         req = perception_pb2.CaptureRequest(object_class=CLASS_TO_PROTO[object_class])
         if self.sim is not None:  # the sim names the trial's object: never a distractor
             req.object_name = "target"
@@ -260,7 +277,7 @@ class GrpcCell:
                            _cloud("perception.Capture", object_class))
 
     def predict(self, cloud: CloudReading, object_class: str, hand: str, model: str,
-                current: np.ndarray | None, *, timeout: float):  # noqa: ANN201
+                current: np.ndarray | None, *, timeout: float):
         if self.predictor is None:
             return DoneCall("predictor.Predict", error=CallError(
                 "predictor.Predict", "UNAVAILABLE", "no predictor configured"))
@@ -274,25 +291,25 @@ class GrpcCell:
             req.current.CopyFrom(convert.joints_to_proto(current))
         return self._start("predictor.Predict", self.predictor.Predict, req, timeout, _prediction)
 
-    def plan_grasp(self, *, timeout: float):  # noqa: ANN201
+    def plan_grasp(self, *, timeout: float):
         if (no := self._sim_only("sim.PlanGrasp")) is not None:
             return no
         return self._start("sim.PlanGrasp", self.sim.PlanGrasp, sim_pb2.PlanGraspRequest(),
                            timeout, _plan)
 
-    def judge(self, *, timeout: float):  # noqa: ANN201
+    def judge(self, *, timeout: float):
         if (no := self._sim_only("sim.Judge")) is not None:
             return no
         return self._start("sim.Judge", self.sim.Judge, sim_pb2.JudgeRequest(), timeout, _judge)
 
-    def overview(self, *, timeout: float):  # noqa: ANN201
+    def overview(self, *, timeout: float):
         if (no := self._sim_only("sim.Capture")) is not None:
             return no
         req = sim_pb2.SimCaptureRequest(camera="overview")
         return self._start("sim.Capture", self.sim.Capture, req, timeout,
                            lambda f: convert.image_from_proto(f.rgb))
 
-    def scene_objects(self, *, timeout: float):  # noqa: ANN201
+    def scene_objects(self, *, timeout: float):
         """Ground-truth poses of the scene's objects (sim only): {name: T_base_object}."""
         if (no := self._sim_only("sim.GetObjectPoses")) is not None:
             return no

@@ -9,7 +9,6 @@ worker cell for data collection (one per worker process).
 
 from __future__ import annotations
 
-import dataclasses
 import importlib
 import logging
 from typing import Any
@@ -32,7 +31,8 @@ class LocalCell:
     def __init__(self, cell: CellConfig, names: list[str], *,
                  options: dict[str, dict[str, Any]] | None = None,
                  builds: dict[str, Any] | None = None, ready_timeout: float = 60.0,
-                 direct_sim: bool = False) -> None:
+                 direct_sim: bool = False, optional: set[str] | None = None,
+                 optional_timeout: float = 20.0) -> None:
         order = [n for stage in START_ORDER for n in stage]
         unknown = [n for n in names if n not in order]
         if unknown:
@@ -43,6 +43,8 @@ class LocalCell:
         self.builds = builds or {}
         self.ready_timeout = ready_timeout
         self.direct_sim = direct_sim
+        self.optional = optional or set()
+        self.optional_timeout = optional_timeout
         self.servers: dict[str, grpc.Server] = {}
         self.contexts: dict[str, Any] = {}
         self.addresses: dict[str, str] = {}
@@ -62,9 +64,14 @@ class LocalCell:
                 self.servers[name], self.contexts[name] = server, ctx
                 self.addresses[name] = f"127.0.0.1:{port}"
                 self.cell = with_service(self.cell, name, address=self.addresses[name])
-                if not wait_for_serving(self.addresses[name], timeout=self.ready_timeout):
-                    raise RuntimeError(f"in-process {name} did not become SERVING within "
-                                       f"{self.ready_timeout:g} s")
+                optional = name in self.optional
+                limit = self.optional_timeout if optional else self.ready_timeout
+                if not wait_for_serving(self.addresses[name], timeout=limit):
+                    if not optional:
+                        raise RuntimeError(f"in-process {name} did not become SERVING "
+                                           f"within {limit:g} s")
+                    log.warning("optional in-process %s is not SERVING after %g s: going on "
+                                "without it", name, limit)
             chans = {n: grpc.insecure_channel(a) for n, a in self.addresses.items()}
             self.grpc_cell = GrpcCell(chans, direct_sim=self.direct_sim)
         except BaseException:
@@ -91,7 +98,3 @@ class LocalCell:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
-
-def replace_address(cell: CellConfig, name: str, address: str) -> CellConfig:
-    return dataclasses.replace(cell, services={
-        **cell.services, name: dataclasses.replace(cell.service(name), address=address)})

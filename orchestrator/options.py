@@ -25,7 +25,6 @@ from orchestrator.cell import CATALOGUE_CLASS, HANDS, MODEL_KINDS, CellPoses, ch
 from orchestrator.machine import DEFAULT_TIMEOUTS, MachineOptions, State
 from orchestrator.supervisor import SupervisorOptions
 
-
 # Poses of a cell without a simulator, base (DH) frame, working side +x. HOME: TCP
 # 0.49 m in front of the base, 0.30 m up. OBSERVE: the wrist camera (eyegrasp.hands
 # T_FLANGE_CAMERA_DEFAULT) at (0.15, 0, 0.50) m with its optical axis 45 deg down

@@ -37,12 +37,10 @@ from typing import Any
 from eyegrasp.config import CellConfig, load_config
 from eyegrasp.errors import EyegraspError
 from eyegrasp.runtime import atomic_write_bytes, atomic_write_text
-from orchestrator.cell import (CATALOGUE_CLASS, HANDS, MODEL_KINDS, TRAINING_OBJECTS,
-                               UNSEEN_OBJECTS, TrialSpec)
+from orchestrator.cell import CATALOGUE_CLASS, HANDS, MODEL_KINDS, TRAINING_OBJECTS, UNSEEN_OBJECTS, TrialSpec
 from orchestrator.options import OrchestratorOptions, orchestrator_options
 from orchestrator.runs import StateWriter, new_run_dir
-from orchestrator.supervisor import (Phase, Supervisor, SupervisorError, proc_stats,
-                                     specs_for)
+from orchestrator.supervisor import Phase, Supervisor, SupervisorError, proc_stats, specs_for
 from orchestrator.trial import CSV_FIELDS, TrialOptions, TrialResult, run_trial
 
 log = logging.getLogger("orchestrator.series")
@@ -349,7 +347,8 @@ def with_fallback(specs: list[TrialSpec], served: set[tuple[str, str, str]] | No
             missing.add((s.model, s.object_class, s.hand))
             out.append(dataclasses.replace(s, model="oracle"))
     if missing:
-        why = "the predictor did not answer" if served is None else "no trained model"
+        why = ("no model registry / the predictor did not answer" if served is None
+               else "no trained model")
         note = (f"{why} for {sorted(missing)}: those trials use the ORACLE (scripted planner "
                 f"on ground truth) instead of a network")
         notes.append(note)
@@ -375,10 +374,75 @@ def _common_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--echo", action="store_true", help="copy the services' logs to the terminal")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--log-level", default="WARNING")
+    p.add_argument("--workers", type=int, default=0, metavar="N",
+                   help="run on N worker processes, each with the whole cell in-process "
+                        "(arm/gripper commands straight to the sim) instead of the services "
+                        "as supervised processes; N=2 uses both cores")
 
 
 def _split(v: str | None) -> list[str] | None:
     return [x.strip() for x in v.split(",") if x.strip()] if v else None
+
+
+def registry_models(cfg: CellConfig) -> set[tuple[str, str, str]] | None:
+    """(kind, class, hand) in the predictor's registry file, or None when unreadable."""
+    from eyegrasp.config import ROOT
+
+    try:
+        from services.predictor.registry import entries
+
+        rel = cfg.services["predictor"].options.get("registry", "models/registry.json") \
+            if "predictor" in cfg.services else "models/registry.json"
+        path = Path(rel) if Path(rel).is_absolute() else ROOT / rel
+        found, _ = entries(path)
+    except Exception as exc:  # no registry, unreadable, predictor not installed
+        log.warning("no model registry: %s", exc)
+        return None
+    return {(e.kind, e.object_class, e.hand) for e in found if Path(e.checkpoint).is_file()}
+
+
+def _run_pooled(command: str, title: str, cfg: CellConfig, opts: OrchestratorOptions,
+                specs: list[TrialSpec], run_dir: Path, workers: int, images: bool,
+                progress: bool) -> int:
+    """The series on ``workers`` in-process cells (all services' servicers in each worker
+    process, arm/gripper commands straight to the sim): both cores, no supervisor."""
+    from tqdm import tqdm
+
+    from orchestrator.pool import WorkerCell, run_pool
+
+    report = SeriesReport()
+    if any(s.model != "oracle" for s in specs):
+        specs = with_fallback(specs, registry_models(cfg), report.notes)
+    names = ["sim", "perception"] + (["predictor"] if any(s.model != "oracle" for s in specs)
+                                     else [])
+    spec = WorkerCell(config=cfg.path or None, names=tuple(names), optional=("predictor",),
+                      keep_snapshot=images)
+    folder = RunFolder(run_dir, images=images)
+    topts = TrialOptions(machine=opts.machine(), reset_timeout=opts.reset_timeout,
+                         judge_timeout=opts.judge_timeout, snapshot=images)
+    t0 = time.monotonic()
+    bar = tqdm(total=len(specs), desc="trials", unit="trial", disable=not progress,
+               file=sys.stderr, dynamic_ncols=True)
+    try:
+        for r in run_pool(specs, workers, spec, topts):
+            folder.add(r)
+            report.results.append(r)
+            bar.update(1)
+    except KeyboardInterrupt:
+        bar.close()
+        if report.results:
+            write_summary(run_dir, report, title + " (interrupted)")
+        print(f"eyegrasp {command}: interrupted; partial results in {run_dir}", file=sys.stderr)
+        return 130
+    bar.close()
+    report.results.sort(key=lambda r: r.spec.index)
+    text = write_summary(run_dir, report, title, {"wall_s": time.monotonic() - t0,
+                                                   "workers": workers, "in_process": True})
+    if command == "eval" and report.results:
+        plot(aggregate(report.results), run_dir / "success.png")
+    print(text)
+    print(f"run folder: {run_dir}")
+    return 0 if report.results else 1
 
 
 def _run(command: str, title: str, args: argparse.Namespace, specs_fn: Callable[..., list],
@@ -394,6 +458,14 @@ def _run(command: str, title: str, args: argparse.Namespace, specs_fn: Callable[
         return 2
     run_dir = Path(args.run_dir) if args.run_dir else new_run_dir(cfg, command)
     run_dir.mkdir(parents=True, exist_ok=True)
+    if getattr(args, "workers", 0):
+        if soak_every or chaos_every:
+            print(f"eyegrasp {command}: --soak/--chaos need the services as processes; "
+                  "drop --workers", file=sys.stderr)
+            return 2
+        return _run_pooled(command, title, cfg, opts, specs, run_dir, args.workers,
+                           images=opts.overview_images and not args.no_images,
+                           progress=not args.no_progress)
     needs_predictor = any(s.model != "oracle" for s in specs)
     names = [n for n in PICK_SERVICES if n in cfg.services and cfg.services[n].enabled
              and (n != "predictor" or needs_predictor)]

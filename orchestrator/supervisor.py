@@ -388,7 +388,7 @@ class Supervisor:
                 return
             svc = self._services[name]
             if svc.log_file is None:
-                svc.log_file = open(self.log_dir / f"{name}.log", "a", buffering=1)  # noqa: SIM115
+                svc.log_file = open(self.log_dir / f"{name}.log", "a", buffering=1)
             env = {**os.environ, **dict(svc.spec.env), "PYTHONUNBUFFERED": "1"}
             svc.log_file.write(f"----- {time.strftime('%Y-%m-%d %H:%M:%S')} start "
                                f"#{svc.starts + 1}: {' '.join(svc.spec.argv)}\n")
@@ -481,7 +481,7 @@ class Supervisor:
             try:
                 kind, name, payload = self._events.get(timeout=timeout)
             except queue.Empty:
-                due, name, starts = heapq.heappop(timers)
+                _due, name, starts = heapq.heappop(timers)
                 with self._lock:
                     svc = self._services[name]
                     if self._stopping or svc.starts != starts or svc.phase is not Phase.BACKOFF:

@@ -14,9 +14,19 @@ from orch_scripted import GRASP_Q, T_FLANGE_TCP, poses
 from eyegrasp import convert
 from eyegrasp.errors import FailedPrecondition
 from eyegrasp.service import Bundle, create_server, service_name
-from eyegrasp.v1 import (arm_pb2, arm_pb2_grpc, common_pb2, gripper_pb2, gripper_pb2_grpc,
-                         perception_pb2, perception_pb2_grpc, predictor_pb2,
-                         predictor_pb2_grpc, sim_pb2, sim_pb2_grpc)
+from eyegrasp.v1 import (
+    arm_pb2,
+    arm_pb2_grpc,
+    common_pb2,
+    gripper_pb2,
+    gripper_pb2_grpc,
+    perception_pb2,
+    perception_pb2_grpc,
+    predictor_pb2,
+    predictor_pb2_grpc,
+    sim_pb2,
+    sim_pb2_grpc,
+)
 from orchestrator.grasping import tcp_of
 
 
@@ -51,16 +61,16 @@ class Arm(arm_pb2_grpc.ArmServiceServicer):
         return arm_pb2.ArmState(joints=convert.joints_to_proto(self.q), backend="scripted",
                                 tcp=convert.pose_to_proto(tcp_of(self.q, T_FLANGE_TCP)))
 
-    def MoveJ(self, request, context):  # noqa: ANN001, ANN201
+    def MoveJ(self, request, context):
         self.s.enter("MoveJ", context)
         self.q = convert.joints_from_values(request.q)
         return arm_pb2.MotionResult(state=self._state(), reached=True, duration=1.0)
 
-    def MoveL(self, request, context):  # noqa: ANN001, ANN201
+    def MoveL(self, request, context):
         self.s.enter("MoveL", context)
         return arm_pb2.MotionResult(state=self._state(), reached=True, duration=0.5)
 
-    def Stop(self, request, context):  # noqa: ANN001, ANN201
+    def Stop(self, request, context):
         self.s.enter("Stop", context)
         return self._state()
 
@@ -74,17 +84,17 @@ class Gripper(gripper_pb2_grpc.GripperServiceServicer):
         return gripper_pb2.GripperState(kind=common_pb2.GRIPPER_KIND_TWO_FINGER, holding=held,
                                         position=0.6 if held else (1.0 if self.closed else 0.0))
 
-    def Open(self, request, context):  # noqa: ANN001, ANN201
+    def Open(self, request, context):
         self.s.enter("Open", context)
         self.closed = False
         return self._state()
 
-    def Close(self, request, context):  # noqa: ANN001, ANN201
+    def Close(self, request, context):
         self.s.enter("Close", context)
         self.closed = True
         return self._state()
 
-    def GetState(self, request, context):  # noqa: ANN001, ANN201
+    def GetState(self, request, context):
         self.s.enter("GetState", context)
         return self._state()
 
@@ -93,7 +103,7 @@ class Perception(perception_pb2_grpc.PerceptionServiceServicer):
     def __init__(self, s: Script) -> None:
         self.s = s
 
-    def Capture(self, request, context):  # noqa: ANN001, ANN201
+    def Capture(self, request, context):
         self.s.enter("Capture", context)
         xyz = np.random.default_rng(1).normal([-0.6, -0.1, 0.05], 0.02, (3000, 3))
         obj = perception_pb2.ObjectCloud(
@@ -108,7 +118,7 @@ class Predictor(predictor_pb2_grpc.PredictorServiceServicer):
         self.s = s
         self.requests: list[Any] = []
 
-    def Predict(self, request, context):  # noqa: ANN001, ANN201
+    def Predict(self, request, context):
         self.s.enter("Predict", context)
         self.requests.append(request)
         convert.cloud_from_proto(request.cloud, expected_frame="base")
@@ -123,7 +133,7 @@ class Sim(sim_pb2_grpc.SimServiceServicer):
     def __init__(self, s: Script, gripper: Gripper) -> None:
         self.s, self.gripper = s, gripper
 
-    def Reset(self, request, context):  # noqa: ANN001, ANN201
+    def Reset(self, request, context):
         self.s.enter("Reset", context)
         p = poses()
         target = np.eye(4)
@@ -139,12 +149,12 @@ class Sim(sim_pb2_grpc.SimServiceServicer):
             workspace_min=convert.vector_to_proto([-1.0, -1.0, -0.1]),
             workspace_max=convert.vector_to_proto([1.0, 1.0, 1.0]))
 
-    def PlanGrasp(self, request, context):  # noqa: ANN001, ANN201
+    def PlanGrasp(self, request, context):
         self.s.enter("PlanGrasp", context)
         return sim_pb2.GraspPlan(grasp=convert.joints_to_proto(GRASP_Q), strategy="top-down",
                                  grasp_tcp=convert.pose_to_proto(tcp_of(GRASP_Q, T_FLANGE_TCP)))
 
-    def Judge(self, request, context):  # noqa: ANN001, ANN201
+    def Judge(self, request, context):
         self.s.enter("Judge", context)
         calls = self.s.calls
         closed_at = max((i for i, c in enumerate(calls) if c == "Close"), default=None)
@@ -154,7 +164,7 @@ class Sim(sim_pb2_grpc.SimServiceServicer):
         return sim_pb2.JudgeResult(grasp_success=ok, place_success=ok, max_lift=0.15 if ok else 0,
                                    reason="" if ok else "object not lifted")
 
-    def Capture(self, request, context):  # noqa: ANN001, ANN201
+    def Capture(self, request, context):
         self.s.enter("SimCapture", context)
         return common_pb2.RGBDFrame(rgb=convert.image_to_proto(np.zeros((6, 8, 3), np.uint8), "rgb8"))
 

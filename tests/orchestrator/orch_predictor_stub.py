@@ -19,7 +19,7 @@ class CentroidPredictor(predictor_pb2_grpc.PredictorServiceServicer):
     def __init__(self) -> None:
         self.requests = 0
 
-    def Predict(self, request, context):  # noqa: ANN001, ANN201
+    def Predict(self, request, context):
         self.requests += 1
         xyz = convert.cloud_from_proto(request.cloud, expected_frame="base")
         c = xyz.mean(axis=0)

@@ -10,8 +10,7 @@ from typing import Any
 import numpy as np
 
 from orchestrator.calls import CallError
-from orchestrator.cell import (CellPoses, CloudReading, GraspProposal, GripperReading,
-                               JudgeReading, Motion)
+from orchestrator.cell import CellPoses, CloudReading, GraspProposal, GripperReading, JudgeReading, Motion
 from orchestrator.grasping import tcp_of
 
 # A top-down grasp in front of the robot (TCP ~0.1 m above the table at z = 0).
@@ -118,31 +117,31 @@ class ScriptedCell:
         return [i.method for i in self.issued]
 
     # --- Cell ---
-    def reset(self, spec, *, timeout):  # noqa: ANN001, ANN201
+    def reset(self, spec, *, timeout):
         return self._issue("reset", timeout, poses, spec)
 
-    def move_j(self, q, *, timeout):  # noqa: ANN001, ANN201
+    def move_j(self, q, *, timeout):
         def done() -> Motion:
             self.q = np.asarray(q, dtype=float).copy()
             return Motion(True, "", 1.0, self.q.copy())
         return self._issue("move_j", timeout, done, q)
 
-    def move_l(self, T, *, timeout):  # noqa: ANN001, ANN201
+    def move_l(self, T, *, timeout):
         return self._issue("move_l", timeout, lambda: Motion(True, "", 0.5, self.q.copy()), T)
 
-    def stop_arm(self, *, timeout):  # noqa: ANN001, ANN201
+    def stop_arm(self, *, timeout):
         return self._issue("stop_arm", timeout, lambda: self.q.copy())
 
-    def gripper_open(self, *, timeout):  # noqa: ANN001, ANN201
+    def gripper_open(self, *, timeout):
         return self._issue("gripper_open", timeout, lambda: GripperReading(False, 0.0))
 
-    def gripper_close(self, force, *, timeout):  # noqa: ANN001, ANN201
+    def gripper_close(self, force, *, timeout):
         return self._issue("gripper_close", timeout, lambda: GripperReading(True, 0.6), force)
 
-    def gripper_state(self, *, timeout):  # noqa: ANN001, ANN201
+    def gripper_state(self, *, timeout):
         return self._issue("gripper_state", timeout, lambda: GripperReading(True, 0.6))
 
-    def capture(self, object_class, *, timeout):  # noqa: ANN001, ANN201
+    def capture(self, object_class, *, timeout):
         def cloud() -> CloudReading:
             xyz = np.random.default_rng(0).normal(0, 0.02, (3000, 3)).astype(np.float32)
             return CloudReading("c1", xyz, object_class, xyz.mean(0), 5000)
@@ -154,16 +153,16 @@ class ScriptedCell:
                              tcp=tcp_of(self.grasp_q, T_FLANGE_TCP)
                              if np.all(np.isfinite(self.grasp_q)) else None)
 
-    def predict(self, cloud, object_class, hand, model, current, *, timeout):  # noqa: ANN001, ANN201
+    def predict(self, cloud, object_class, hand, model, current, *, timeout):
         return self._issue("predict", timeout, self._proposal, cloud, object_class, hand, model)
 
-    def plan_grasp(self, *, timeout):  # noqa: ANN001, ANN201
+    def plan_grasp(self, *, timeout):
         return self._issue("plan_grasp", timeout, self._proposal)
 
-    def judge(self, *, timeout):  # noqa: ANN001, ANN201
+    def judge(self, *, timeout):
         return self._issue("judge", timeout, lambda: JudgeReading(True, True, 0.15))
 
-    def overview(self, *, timeout):  # noqa: ANN001, ANN201
+    def overview(self, *, timeout):
         return self._issue("overview", timeout, lambda: np.zeros((4, 4, 3), np.uint8))
 
 

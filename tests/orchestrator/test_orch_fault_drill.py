@@ -41,15 +41,15 @@ class KillOnClose:
     """Wraps a cell: in trial ``victim_trial`` the gripper process is SIGKILLed just
     before the CLOSE command goes out (mid-trial, arm at the grasp pose)."""
 
-    def __init__(self, cell, supervisor, victim: str) -> None:  # noqa: ANN001
+    def __init__(self, cell, supervisor, victim: str) -> None:
         self._cell, self._sup, self._victim = cell, supervisor, victim
         self.armed = False
         self.killed_pid = 0
 
-    def __getattr__(self, name: str):  # noqa: ANN204
+    def __getattr__(self, name: str):
         return getattr(self._cell, name)
 
-    def gripper_close(self, force, *, timeout):  # noqa: ANN001, ANN201
+    def gripper_close(self, force, *, timeout):
         if self.armed:
             self.armed = False
             self.killed_pid = self._sup.kill(self._victim)

@@ -16,7 +16,7 @@ from orchestrator.trial import CSV_FIELDS, TrialOptions, run_trial
 
 
 @pytest.fixture
-def servers():  # noqa: ANN201
+def servers():
     fs = FakeServers()
     cell = GrpcCell(fs.channels())
     yield fs, cell
@@ -24,7 +24,7 @@ def servers():  # noqa: ANN201
     fs.stop()
 
 
-def test_full_pick_over_grpc_with_the_oracle(servers) -> None:  # noqa: ANN001
+def test_full_pick_over_grpc_with_the_oracle(servers) -> None:
     fs, cell = servers
     r = run_trial(TrialSpec(0, seed=7, object="bottle", hand="two_finger", model="oracle"),
                   cell, TrialOptions(snapshot=True))
@@ -42,7 +42,7 @@ def test_full_pick_over_grpc_with_the_oracle(servers) -> None:  # noqa: ANN001
     assert 0 < r.call_time <= r.wall
 
 
-def test_full_pick_with_the_predictor(servers) -> None:  # noqa: ANN001
+def test_full_pick_with_the_predictor(servers) -> None:
     fs, cell = servers
     r = run_trial(TrialSpec(1, 3, "ball", "five_finger", "min_pnet"), cell)
     assert r.final_state == "done" and r.source == "cnn/bottle/two_finger@test"
@@ -51,7 +51,7 @@ def test_full_pick_with_the_predictor(servers) -> None:  # noqa: ANN001
     assert req.cloud.count == 3000 and len(req.current.position) == 6
 
 
-def test_arm_deadline_cancels_the_motion_and_stops_the_arm(servers) -> None:  # noqa: ANN001
+def test_arm_deadline_cancels_the_motion_and_stops_the_arm(servers) -> None:
     fs, cell = servers
     fs.script.hang.add("MoveL")
     timeouts = {**DEFAULT_TIMEOUTS, State.LIFT: 0.3}
@@ -64,7 +64,7 @@ def test_arm_deadline_cancels_the_motion_and_stops_the_arm(servers) -> None:  # 
     assert r.judged  # the judge (not the machine) decides success
 
 
-def test_service_down_is_a_fault_with_the_code(servers) -> None:  # noqa: ANN001
+def test_service_down_is_a_fault_with_the_code(servers) -> None:
     fs, cell = servers
     fs.servers["gripper"].stop(0).wait()
     r = run_trial(TrialSpec(0, 0, "bowl", "two_finger", "oracle"), cell)
@@ -73,7 +73,7 @@ def test_service_down_is_a_fault_with_the_code(servers) -> None:  # noqa: ANN001
     assert r.arm_stopped is True
 
 
-def test_nothing_detected_is_a_task_failure(servers) -> None:  # noqa: ANN001
+def test_nothing_detected_is_a_task_failure(servers) -> None:
     fs, cell = servers
     fs.script.fail["Capture"] = FailedPrecondition("no object in the chop box")
     r = run_trial(TrialSpec(0, 0, "bowl", "two_finger", "oracle"), cell)
@@ -82,14 +82,14 @@ def test_nothing_detected_is_a_task_failure(servers) -> None:  # noqa: ANN001
     assert r.judged and not r.grasp_success
 
 
-def test_dropped_object_fails_in_verify_hold_and_judge_agrees(servers) -> None:  # noqa: ANN001
+def test_dropped_object_fails_in_verify_hold_and_judge_agrees(servers) -> None:
     fs, cell = servers
     fs.script.holding = False
     r = run_trial(TrialSpec(0, 0, "ball", "two_finger", "oracle"), cell)
     assert r.failed_state == "verify_hold" and r.judged and not r.grasp_success
 
 
-def test_reset_failure_is_recorded(servers) -> None:  # noqa: ANN001
+def test_reset_failure_is_recorded(servers) -> None:
     fs, cell = servers
     fs.servers["sim"].stop(0).wait()
     r = run_trial(TrialSpec(0, 0, "ball", "two_finger", "oracle"), cell)

@@ -18,7 +18,7 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def fake_cell():  # noqa: ANN201
+def fake_cell():
     cfg = load_config("configs/fake_cell.toml")
     local = LocalCell(cfg, ["arm", "gripper", "perception", "predictor"],
                       options={"arm": {"time_scale": 200.0, "tool": "two_finger"},
@@ -29,8 +29,8 @@ def fake_cell():  # noqa: ANN201
         yield local, cell, orchestrator_options(cfg)
 
 
-def test_full_pick_with_the_in_process_fake_arm(fake_cell) -> None:  # noqa: ANN001
-    local, cell, opts = fake_cell
+def test_full_pick_with_the_in_process_fake_arm(fake_cell) -> None:
+    _local, cell, opts = fake_cell
     spec = TrialSpec(0, seed=0, object="ball", hand="two_finger", model="default")  # fake seed 0
     r = run_trial(spec, cell, TrialOptions(machine=opts.machine()),
                   poses=opts.cell_poses("two_finger"))
@@ -47,8 +47,8 @@ def test_full_pick_with_the_in_process_fake_arm(fake_cell) -> None:  # noqa: ANN
     np.testing.assert_allclose(list(st.joints.position), opts.home_q, atol=2e-3)
 
 
-def test_unreachable_grasp_is_refused_by_the_arm_not_executed(fake_cell) -> None:  # noqa: ANN001
-    local, cell, opts = fake_cell
+def test_unreachable_grasp_is_refused_by_the_arm_not_executed(fake_cell) -> None:
+    _local, cell, opts = fake_cell
     poses = opts.cell_poses("two_finger")
     bad = poses.__class__(**{**poses.__dict__, "place": np.array([0, 0, 3.1, 0, 0, 0.0])})
     r = run_trial(TrialSpec(1, 1, "ball", "two_finger"), cell,

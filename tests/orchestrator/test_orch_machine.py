@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import numpy as np
 import pytest
@@ -11,11 +12,19 @@ from orch_scripted import GRASP_Q, T_FLANGE_TCP, FakeClock, ScriptedCell, poses
 from orchestrator.calls import CallError
 from orchestrator.cell import GripperReading, Motion
 from orchestrator.grasping import OracleSource, PredictorSource, plan_targets, tcp_of
-from orchestrator.machine import (DEFAULT_TIMEOUTS, TERMINAL, TRANSITIONS, InvalidTransition,
-                                  Machine, MachineOptions, State, Trigger)
+from orchestrator.machine import (
+    DEFAULT_TIMEOUTS,
+    TERMINAL,
+    TRANSITIONS,
+    InvalidTransition,
+    Machine,
+    MachineOptions,
+    State,
+    Trigger,
+)
 
 ACTIVE = [s for s in State if s not in TERMINAL]
-SEQUENCE = ACTIVE + [State.DONE]
+SEQUENCE = [*ACTIVE, State.DONE]
 
 # The calls each active state makes on a successful pick (oracle source).
 CALLS_BY_STATE = {
@@ -36,7 +45,7 @@ CALLS_BY_STATE = {
 CALLING_STATES = [s for s in ACTIVE if CALLS_BY_STATE[s]]
 
 
-def make(source=None, options=None, cell=None):  # noqa: ANN001, ANN201
+def make(source=None, options=None, cell=None):
     cell = cell or ScriptedCell()
     m = Machine(cell, poses(), "bottle", "two_finger", source or OracleSource(),
                 options or MachineOptions(), clock=cell.clock)
@@ -47,7 +56,7 @@ def make(source=None, options=None, cell=None):  # noqa: ANN001, ANN201
 # --- the table ----------------------------------------------------------------------
 
 def test_table_is_the_documented_sequence() -> None:
-    for a, b in zip(SEQUENCE, SEQUENCE[1:], strict=False):
+    for a, b in itertools.pairwise(SEQUENCE):
         assert TRANSITIONS[(a, Trigger.OK)] is b
     for s in ACTIVE:
         assert TRANSITIONS[(s, Trigger.FAIL)] is State.FAILED
@@ -247,7 +256,7 @@ def test_interrupt_stops_the_arm_and_propagates() -> None:
 def test_unexpected_exception_in_a_cell_is_a_fault() -> None:
     cell, m = make()
 
-    def boom(*_a, **_k):  # noqa: ANN002, ANN003, ANN202
+    def boom(*_a, **_k):
         raise ValueError("bad cloud")
     cell.capture = boom  # type: ignore[method-assign]
     out = m.run()
@@ -401,6 +410,6 @@ def test_bad_options_raise(kw: dict, match: str) -> None:
 
 def test_fake_clock_is_injected() -> None:
     clock = FakeClock()
-    cell, m = make(cell=ScriptedCell(clock))
+    _cell, m = make(cell=ScriptedCell(clock))
     out = m.run()
     assert out.steps[0].started == 0.0 and out.steps[1].started == pytest.approx(0.1)

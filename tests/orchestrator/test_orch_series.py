@@ -11,8 +11,17 @@ from orch_grpc_fakes import FakeServers
 
 from orchestrator.cell import TrialSpec
 from orchestrator.grpc_cell import GrpcCell
-from orchestrator.series import (RunFolder, SeriesReport, aggregate, paper_tables, plot,
-                                 run_series, series_specs, with_fallback, write_summary)
+from orchestrator.series import (
+    RunFolder,
+    SeriesReport,
+    aggregate,
+    paper_tables,
+    plot,
+    run_series,
+    series_specs,
+    with_fallback,
+    write_summary,
+)
 from orchestrator.trial import CSV_FIELDS, TrialOptions, TrialResult
 
 
@@ -47,7 +56,7 @@ def test_fallback_to_the_oracle_is_loud_and_exact() -> None:
     assert [s.model for s in with_fallback(dflt, served, notes2)] == ["default", "oracle"]
     notes3: list[str] = []
     assert {s.model for s in with_fallback(specs, None, notes3)} == {"oracle"}
-    assert "did not answer" in notes3[0]
+    assert "no model registry" in notes3[0]
 
 
 def test_aggregate_and_tables() -> None:

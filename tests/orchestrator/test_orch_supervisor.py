@@ -11,8 +11,15 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.supervisor import (Phase, ServiceSpec, Supervisor, SupervisorError,
-                                     SupervisorOptions, group_alive, proc_stats)
+from orchestrator.supervisor import (
+    Phase,
+    ServiceSpec,
+    Supervisor,
+    SupervisorError,
+    SupervisorOptions,
+    group_alive,
+    proc_stats,
+)
 
 HERE = Path(__file__).resolve().parent
 DUMMY = str(HERE / "orch_dummy_service.py")
