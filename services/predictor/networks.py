@@ -92,6 +92,49 @@ def point_max(x: torch.Tensor) -> torch.Tensor:
     return _PointMax.apply(x)
 
 
+class _LinearReluMax(torch.autograd.Function):
+    """``amax_n relu(x W^T + b)`` for ``x`` (B, N, Cin) with a sparse backward.
+
+    The gradient of a max over points reaches one point per (sample, channel) (every
+    tied point at exact ties, none where the ReLU output is 0), so the weight, bias
+    and input gradients of the last point layer are gathers / index-adds over those
+    ``~B*Cout`` entries instead of two dense ``(B*N) x Cin x Cout`` GEMMs plus the ReLU
+    and max backward passes over the largest activation. Equal to autograd of the
+    dense composition (tested)."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, W: torch.Tensor, b: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        B, N, C = x.shape
+        h = torch.addmm(b, x.reshape(B * N, C), W.t()).relu_().reshape(B, N, -1)
+        out = h.amax(dim=1)
+        ctx.save_for_backward(x, W, h, out)
+        return out
+
+    @staticmethod
+    def backward(ctx, g: torch.Tensor):  # type: ignore[override]
+        x, W, h, out = ctx.saved_tensors
+        B, N, C = x.shape
+        top = out.unsqueeze(1)
+        bi, ni, ci = ((h == top) & (top > 0)).nonzero(as_tuple=True)
+        gv = g[bi, ci]
+        grad_b = torch.zeros_like(out[0]).index_add_(0, ci, gv)
+        grad_W = torch.zeros_like(W).index_add_(0, ci, gv[:, None] * x[bi, ni])
+        grad_x = torch.zeros(B * N, C, dtype=x.dtype).index_add_(0, bi * N + ni, gv[:, None] * W[ci])
+        return grad_x.reshape(B, N, C), grad_W, grad_b
+
+
+def point_mlp_max(layers: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """``point_max(layers(x))``; a last layer that is linear + ReLU without batch norm
+    (the default, and every layer after :func:`fuse_batchnorm`) runs through
+    :class:`_LinearReluMax` (same values, sparse backward)."""
+    *head, last = list(layers)
+    for layer in head:
+        x = layer(x)
+    if isinstance(last, PointLinear) and isinstance(last.bn, nn.Identity) and last.act.kind == "relu":
+        return _LinearReluMax.apply(x, last.linear.weight, last.linear.bias)
+    return point_max(last(x))
+
+
 class PointLinear(nn.Module):
     """Shared per-point linear layer (+ batch norm + activation) on ``(B, N, C)``."""
 
@@ -246,7 +289,7 @@ class TNet(nn.Module):
             self.out.bias.copy_(torch.eye(k).flatten())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        g = point_max(self.features(x))
+        g = point_mlp_max(self.features, x)
         return self.out(self.mlp(g)).reshape(-1, self.k, self.k)
 
 
@@ -268,7 +311,7 @@ class MinPNet(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         T = self.tnet(x)  # (B, 3, 3)
         x = torch.bmm(x, T)
-        g = point_max(self.features(x))  # symmetric function: max over points
+        g = point_mlp_max(self.features, x)  # symmetric function: max over points
         return self.head(self.dropout(self.mlp(g)))
 
 
@@ -385,38 +428,16 @@ class FlopCount:
 
 
 def count_flops(model: nn.Module, example: torch.Tensor) -> FlopCount:
-    """GEMM FLOPs (2 m k n per linear layer, plus the T-Net bmm) of one forward.
+    """Matrix-multiply FLOPs (2 m k n of every mm / addmm / bmm) of one forward, as
+    counted by ``torch.utils.flop_counter`` at the dispatcher (custom autograd
+    functions included). Element-wise work (bias, ReLU, max) is not counted: these
+    are the FLOPs a matmul-peak comparison is about."""
+    from torch.utils.flop_counter import FlopCounterMode
 
-    Element-wise work (bias, ReLU, batch norm, max) is not counted: these are the
-    FLOPs a matmul-peak comparison is about.
-    """
-    out = FlopCount()
-    hooks = []
-
-    def hook(name: str):  # type: ignore[no-untyped-def]
-        def fn(mod: nn.Module, inp: tuple[torch.Tensor, ...], _o: torch.Tensor) -> None:
-            if isinstance(mod, nn.Linear):
-                rows = inp[0].numel() // mod.in_features
-                f = 2 * rows * mod.in_features * mod.out_features
-            else:
-                return
-            out.gemm_flops += f
-            out.per_layer.append((name, f))
-
-        return fn
-
-    for name, m in model.named_modules():
-        if isinstance(m, nn.Linear):
-            hooks.append(m.register_forward_hook(hook(name)))
-    try:
-        with torch.inference_mode():
-            model(example)
-    finally:
-        for h in hooks:
-            h.remove()
-    if isinstance(model, MinPNet):
-        B, N, _ = example.shape
-        f = 2 * B * N * 3 * 3
-        out.gemm_flops += f
-        out.per_layer.append(("bmm", f))
+    counter = FlopCounterMode(display=False)
+    with torch.inference_mode(), counter:
+        model(example)
+    out = FlopCount(gemm_flops=int(counter.get_total_flops()))
+    for op, f in counter.get_flop_counts().get("Global", {}).items():
+        out.per_layer.append((str(op), int(f)))
     return out

@@ -182,3 +182,24 @@ def _golden_output(kind):
 @pytest.mark.parametrize("kind", ["cnn", "min_pnet", "obb"])
 def test_seeded_golden_outputs(kind):
     np.testing.assert_allclose(_golden_output(kind), GOLDEN[kind], atol=2e-4)
+
+
+def test_sparse_max_backward_equals_dense_autograd(monkeypatch):
+    from services.predictor import networks as nw
+
+    net = MinPNet(MinPNetConfig(**{**SMALL_PNET.__dict__, "dropout": 0.0})).train()
+    with torch.no_grad():  # move the T-Net off the identity so every path carries gradient
+        net.tnet.out.weight.normal_(0, 0.1)
+    x = torch.randn(4, 150, 3)
+    y = torch.randn(4, 6)
+
+    def grads():
+        net.zero_grad()
+        torch.nn.functional.mse_loss(net(x), y).backward()
+        return {k: p.grad.clone() for k, p in net.named_parameters()}
+
+    sparse = grads()
+    monkeypatch.setattr(nw, "point_mlp_max", lambda layers, h: nw.point_max(layers(h)))
+    dense = grads()
+    for k in dense:
+        torch.testing.assert_close(sparse[k], dense[k], atol=1e-6, rtol=1e-5)
