@@ -31,6 +31,9 @@ from services.arm.core import Arm, ArmBackend, ArmStatus, MotionOutcome
 from services.arm.options import ArmOptions
 
 log = logging.getLogger("eyegrasp.arm")
+
+#: Slowest state feed offered (Hz); slower monitors can subscribe on Zenoh.
+MIN_STREAM_RATE_HZ = 1.0
 R = TypeVar("R")
 
 
@@ -211,8 +214,10 @@ class ArmServicer(arm_pb2_grpc.ArmServiceServicer):
         self, request: arm_pb2.StreamArmStateRequest, context: grpc.ServicerContext
     ) -> Iterator[arm_pb2.ArmState]:
         rate = request.rate_hz
-        if not math.isfinite(rate) or rate < 0:
-            raise InvalidArgument(f"rate_hz must be >= 0 (0 = controller rate), got {rate}")
+        if not math.isfinite(rate) or rate < 0 or 0 < rate < MIN_STREAM_RATE_HZ:
+            raise InvalidArgument(
+                f"rate_hz must be 0 (the controller rate) or >= {MIN_STREAM_RATE_HZ} Hz, got {rate}"
+            )
         backend = self.arm.backend
         period = 1.0 / rate if rate > 0 else 0.0
         next_emit = time.monotonic()

@@ -331,9 +331,10 @@ def test_stream_state_rate_and_decimation(rig: Rig) -> None:
             break
     stream.cancel()
     assert np.median(np.diff(t_wall)) >= 0.9 / 25  # thinned to at most the requested rate
-    with pytest.raises(grpc.RpcError) as ei:
-        list(rig.stub.StreamState(arm_pb2.StreamArmStateRequest(rate_hz=-1.0), timeout=5))
-    assert ei.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    for bad in (-1.0, 1e-320, 0.5, float("nan")):
+        with pytest.raises(grpc.RpcError) as ei:
+            list(rig.stub.StreamState(arm_pb2.StreamArmStateRequest(rate_hz=bad), timeout=5))
+        assert ei.value.code() == grpc.StatusCode.INVALID_ARGUMENT
 
 
 def test_controller_lost_mid_motion_is_unavailable(rig: Rig) -> None:

@@ -105,10 +105,11 @@ def test_fuzz_arm_service_answers_cleanly() -> None:
     try:
         with grpc.insecure_channel(f"127.0.0.1:{port}") as ch:
             seen = fuzz_service(ch, arm_pb2.DESCRIPTOR.services_by_name["ArmService"],
-                                max_examples=15, timeout=10.0, skip={"StreamState"},
+                                max_examples=15, timeout=10.0,
                                 after_each=reset)
         assert grpc.StatusCode.INVALID_ARGUMENT in seen["MoveJ"]
         assert grpc.StatusCode.INVALID_ARGUMENT in seen["SetSpeedScaling"]
+        assert grpc.StatusCode.INVALID_ARGUMENT in seen["StreamState"]
     finally:
         server.stop(0).wait(5)
         for fn in bundle.on_stop:
