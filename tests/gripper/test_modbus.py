@@ -7,6 +7,8 @@ are the examples printed in Robotiq's 2F-85 manual.
 from __future__ import annotations
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from eyegrasp.errors import FailedPrecondition, Unavailable
 from services.gripper.backends import robotiq as rq
@@ -200,3 +202,23 @@ def test_robotiq_rtu_over_tcp_gateway() -> None:
     finally:
         b.close_connection()
         dev.close()
+
+
+_byte = st.integers(0, 255)
+
+
+@given(act=st.booleans(), go=st.booleans(), pos=_byte, spe=_byte, force=_byte)
+def test_robotiq_command_registers_carry_the_manual_byte_layout(act, go, pos, spe, force) -> None:
+    regs = rq.command_registers(act, go, pos, spe, force)
+    raw = b"".join(r.to_bytes(2, "big") for r in regs)  # the 6 bytes on the wire
+    assert raw == bytes([(1 if act else 0) | (8 if go else 0), 0, 0, pos, spe, force])
+
+
+@given(b=st.lists(_byte, min_size=6, max_size=6))
+def test_robotiq_status_decoding_reads_each_byte(b) -> None:
+    regs = [(b[0] << 8) | b[1], (b[2] << 8) | b[3], (b[4] << 8) | b[5]]
+    s = rq.decode_status(regs)
+    assert (s["gACT"], s["gGTO"], s["gSTA"], s["gOBJ"]) == (
+        b[0] & 1, (b[0] >> 3) & 1, (b[0] >> 4) & 3, b[0] >> 6)
+    assert (s["gFLT"], s["kFLT"], s["gPR"], s["gPO"], s["gCU"]) == (
+        b[2] & 15, b[2] >> 4, b[3], b[4], b[5])
