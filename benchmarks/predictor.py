@@ -50,8 +50,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tradeoff", action="store_true", help="train Min-PNet widths (slow)")
     p.add_argument("--tradeoff-samples", type=int, default=160)
     p.add_argument("--tradeoff-epochs", type=int, default=40)
-    p.add_argument("--tradeoff-net-points", type=int, default=1024,
-                   help="points the trade-off networks see (0 = all 3000)")
+    p.add_argument(
+        "--tradeoff-net-points",
+        type=int,
+        default=1024,
+        help="points the trade-off networks see (0 = all 3000)",
+    )
     p.add_argument("--tradeoff-only", action="store_true", help="only the trade-off table")
     p.add_argument("--skip-grpc", action="store_true")
     p.add_argument("--skip-train", action="store_true")
@@ -136,10 +140,20 @@ def _payload(kind: str, net_over: dict[str, Any], seed: int = 0) -> dict[str, An
         norm = InputNorm(np.zeros(12, np.float32), np.ones(12, np.float32))
     else:
         norm = InputNorm(np.array([-0.45, -0.05, 0.05], np.float32), np.array(0.05, np.float32))
-    return make_payload(kind=kind, net=net, net_config=cfg, output="joints", object_class="ball",
-                        hand="two_finger", num_points=N_POINTS, input_norm=norm,
-                        standardizer=Standardizer.for_output("joints"), dataset_hash="benchmark",
-                        metrics={}, train_config={})
+    return make_payload(
+        kind=kind,
+        net=net,
+        net_config=cfg,
+        output="joints",
+        object_class="ball",
+        hand="two_finger",
+        num_points=N_POINTS,
+        input_norm=norm,
+        standardizer=Standardizer.for_output("joints"),
+        dataset_hash="benchmark",
+        metrics={},
+        train_config={},
+    )
 
 
 # --- (a) ----------------------------------------------------------------------------------
@@ -162,21 +176,23 @@ def forward_rows(reps: int, threads: int) -> list[dict[str, Any]]:
         best, med = float(tf.min()), float(np.median(tf))
         pmed = float(np.median(tpred))
         peak_best, peak_med = pflop / tp.min() / 1e9, pflop / np.median(tp) / 1e9
-        rows.append({
-            "section": "a_forward",
-            "model": name,
-            "threads": threads,
-            "gflop": fl / 1e9,
-            "fwd_best_ms": best * 1e3,
-            "fwd_p50_ms": med * 1e3,
-            "predict_p50_ms": pmed * 1e3,
-            "gflops_best": fl / best / 1e9,
-            "gflops_p50": fl / med / 1e9,
-            "peak_best": peak_best,
-            "peak_p50": peak_med,
-            "eff_best": fl / best / 1e9 / peak_best,
-            "eff_p50": fl / med / 1e9 / peak_med,
-        })
+        rows.append(
+            {
+                "section": "a_forward",
+                "model": name,
+                "threads": threads,
+                "gflop": fl / 1e9,
+                "fwd_best_ms": best * 1e3,
+                "fwd_p50_ms": med * 1e3,
+                "predict_p50_ms": pmed * 1e3,
+                "gflops_best": fl / best / 1e9,
+                "gflops_p50": fl / med / 1e9,
+                "peak_best": peak_best,
+                "peak_p50": peak_med,
+                "eff_best": fl / best / 1e9 / peak_best,
+                "eff_p50": fl / med / 1e9 / peak_med,
+            }
+        )
     return rows
 
 
@@ -198,9 +214,24 @@ def _start_service(tmp: Path, threads: int) -> tuple[subprocess.Popen, str]:
     cfg.write_text(text)
     env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "services.predictor", "--config", str(cfg), "--address",
-         "127.0.0.1:0", "--threads", str(threads), "--log-level", "WARNING"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env,
+        [
+            sys.executable,
+            "-m",
+            "services.predictor",
+            "--config",
+            str(cfg),
+            "--address",
+            "127.0.0.1:0",
+            "--threads",
+            str(threads),
+            "--log-level",
+            "WARNING",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env=env,
         start_new_session=True,
     )
     assert proc.stdout is not None
@@ -222,8 +253,12 @@ def grpc_rows(reps: int, threads: int) -> list[dict[str, Any]]:
 
     rows: list[dict[str, Any]] = []
     clouds = _clouds(32, seed=1)
-    cls = {"cnn": common_pb2.OBJECT_CLASS_BOTTLE, "min_pnet": common_pb2.OBJECT_CLASS_BALL,
-           "min_pnet_paper": common_pb2.OBJECT_CLASS_BOWL, "obb": common_pb2.OBJECT_CLASS_OTHER}
+    cls = {
+        "cnn": common_pb2.OBJECT_CLASS_BOTTLE,
+        "min_pnet": common_pb2.OBJECT_CLASS_BALL,
+        "min_pnet_paper": common_pb2.OBJECT_CLASS_BOWL,
+        "obb": common_pb2.OBJECT_CLASS_OTHER,
+    }
     with tempfile.TemporaryDirectory() as d:
         proc, addr = _start_service(Path(d), threads)
         try:
@@ -232,26 +267,44 @@ def grpc_rows(reps: int, threads: int) -> list[dict[str, Any]]:
             health.Check(health_pb2.HealthCheckRequest(service=""), timeout=60, wait_for_ready=True)
             stub = predictor_pb2_grpc.PredictorServiceStub(ch)
             for name in _models():
-                reqs = [predictor_pb2.PredictRequest(
-                    cloud=cloud_to_proto(c, "base"), object_class=cls[name],
-                    hand=common_pb2.GRIPPER_KIND_TWO_FINGER) for c in clouds]
-                i = [0]
+                reqs = [
+                    predictor_pb2.PredictRequest(
+                        cloud=cloud_to_proto(c, "base"),
+                        object_class=cls[name],
+                        hand=common_pb2.GRIPPER_KIND_TWO_FINGER,
+                    )
+                    for c in clouds
+                ]
 
-                def call() -> None:
-                    stub.Predict(reqs[i[0] % len(reqs)], timeout=10)  # noqa: B023
+                def call(reqs=reqs, i=[0]) -> None:  # noqa: B006
+                    stub.Predict(reqs[i[0] % len(reqs)], timeout=10)
                     i[0] += 1
 
                 t = time_calls(call, reps, 5)
                 server_ms = 1e3 * stub.Predict(reqs[0], timeout=10).inference_time
-                rows.append({"section": "b_predict_grpc", "model": name, "threads": threads,
-                             **stats_ms(t), "server_forward_ms": server_ms,
-                             "target_p50_ms": 5.0 if name == "min_pnet" else None})
+                rows.append(
+                    {
+                        "section": "b_predict_grpc",
+                        "model": name,
+                        "threads": threads,
+                        **stats_ms(t),
+                        "server_forward_ms": server_ms,
+                        "target_p50_ms": 5.0 if name == "min_pnet" else None,
+                    }
+                )
                 for bs in (1, 8, 32):
                     breq = predictor_pb2.PredictBatchRequest(requests=reqs[:bs])
                     tb = time_calls(lambda: stub.PredictBatch(breq, timeout=60), max(3, reps // bs), 1)  # noqa: B023
-                    rows.append({"section": "c_predict_batch", "model": name, "threads": threads,
-                                 "batch": bs, "p50_ms": float(np.median(tb)) * 1e3,
-                                 "predictions_per_s": bs / float(np.median(tb))})
+                    rows.append(
+                        {
+                            "section": "c_predict_batch",
+                            "model": name,
+                            "threads": threads,
+                            "batch": bs,
+                            "p50_ms": float(np.median(tb)) * 1e3,
+                            "predictions_per_s": bs / float(np.median(tb)),
+                        }
+                    )
             ch.close()
         finally:
             proc.terminate()
@@ -284,49 +337,62 @@ def train_rows(threads: int, quick: bool) -> list[dict[str, Any]]:
         opt = torch.optim.Adam(net.parameters(), lr=1e-4)
         micros = [32] if kind == "obb" else [32, 2]
         for micro in micros:
-            def step() -> None:
+
+            def step(net=net, opt=opt, x=x, micro=micro) -> None:
                 opt.zero_grad(set_to_none=True)
-                for mb in torch.arange(32).split(micro):  # noqa: B023
-                    loss = nn.functional.mse_loss(net(x[mb]), y[mb]) * (len(mb) / 32)  # noqa: B023
+                for mb in torch.arange(32).split(micro):
+                    loss = nn.functional.mse_loss(net(x[mb]), y[mb]) * (len(mb) / 32)
                     loss.backward()
-                opt.step()  # noqa: B023
+                opt.step()
 
             step()
             tf, tp, pflop = paired(step, 3 if quick else 6, 0)
             best, med = float(tf.min()), float(np.median(tf))
             peak, peak_med = pflop / tp.min() / 1e9, pflop / np.median(tp) / 1e9
             fl = 3 * fl_fwd
-            rows.append({
-                "section": "d_train",
+            rows.append(
+                {
+                    "section": "d_train",
+                    "model": name,
+                    "threads": threads,
+                    "micro_batch": micro,
+                    "step_p50_ms": med * 1e3,
+                    "samples_per_s": 32 / med,
+                    "gflops_best": fl / best / 1e9,
+                    "gflops_p50": fl / med / 1e9,
+                    "peak_best": peak,
+                    "eff_best": fl / best / 1e9 / peak,
+                    "eff_p50": fl / med / 1e9 / peak_med,
+                }
+            )
+        best_rate = max(r["samples_per_s"] for r in rows if r["model"] == name)
+        rows.append(
+            {
+                "section": "e_epoch",
                 "model": name,
                 "threads": threads,
-                "micro_batch": micro,
-                "step_p50_ms": med * 1e3,
-                "samples_per_s": 32 / med,
-                "gflops_best": fl / best / 1e9,
-                "gflops_p50": fl / med / 1e9,
-                "peak_best": peak,
-                "eff_best": fl / best / 1e9 / peak,
-                "eff_p50": fl / med / 1e9 / peak_med,
-            })
-        best_rate = max(r["samples_per_s"] for r in rows if r["model"] == name)
-        rows.append({
-            "section": "e_epoch",
-            "model": name,
-            "threads": threads,
-            "ms_per_epoch_595": 595 / best_rate * 1e3,
-            "paper_ms_per_epoch": PAPER_MS_PER_EPOCH.get(kind),
-            "note": "595 / best measured samples/s (train pass only)",
-        })
+                "ms_per_epoch_595": 595 / best_rate * 1e3,
+                "paper_ms_per_epoch": PAPER_MS_PER_EPOCH.get(kind),
+                "note": "595 / best measured samples/s (train pass only)",
+            }
+        )
     return rows
 
 
 # --- width / accuracy / latency trade-off ---------------------------------------------------
 TRADEOFF_WIDTHS = {
-    "(16,32,64) tnet (8,16,32)": {"widths": [16, 32, 64], "tnet_widths": [8, 16, 32],
-                                  "tnet_mlp": [32, 16], "mlp": [64, 32]},
-    "(32,64,128) tnet (16,32,64)": {"widths": [32, 64, 128], "tnet_widths": [16, 32, 64],
-                                    "tnet_mlp": [64, 32], "mlp": [128, 64]},
+    "(16,32,64) tnet (8,16,32)": {
+        "widths": [16, 32, 64],
+        "tnet_widths": [8, 16, 32],
+        "tnet_mlp": [32, 16],
+        "mlp": [64, 32],
+    },
+    "(32,64,128) tnet (16,32,64)": {
+        "widths": [32, 64, 128],
+        "tnet_widths": [16, 32, 64],
+        "tnet_mlp": [64, 32],
+        "mlp": [128, 64],
+    },
     "shipped (64,128,256) tnet (32,64,128)": None,  # = SHIPPED_NET
     "paper (64,128,1024) tnet (64,128,1024)": {},
 }
@@ -348,10 +414,20 @@ def tradeoff_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
         for label, over in TRADEOFF_WIDTHS.items():
             net = dict(SHIPPED_NET["min_pnet"]) if over is None else over
             t0 = time.perf_counter()
-            res = train(ds, TrainConfig(kind="min_pnet", object_class="ball", hand="two_finger",
-                                        epochs=args.tradeoff_epochs, patience=args.tradeoff_epochs,
-                                        net=net, progress=False, lr=3e-3,
-                                        net_points=args.tradeoff_net_points))
+            res = train(
+                ds,
+                TrainConfig(
+                    kind="min_pnet",
+                    object_class="ball",
+                    hand="two_finger",
+                    epochs=args.tradeoff_epochs,
+                    patience=args.tradeoff_epochs,
+                    net=net,
+                    progress=False,
+                    lr=3e-3,
+                    net_points=args.tradeoff_net_points,
+                ),
+            )
             wall = time.perf_counter() - t0
             m = loaded_from_payload(res.payload)
             with torch.inference_mode():
@@ -360,22 +436,24 @@ def tradeoff_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
                 _, med_full, _ = _best_and_median(lambda: full.predict(clouds), args.reps)  # noqa: B023
             t = res.metrics["test"]
             deg = [v for k, v in t["per_output_mae"].items() if k.endswith("_deg")]
-            rows.append({
-                "section": "tradeoff",
-                "widths": label,
-                "params": sum(p.numel() for p in m.net.parameters()),
-                "val_loss": res.metrics["val_loss"],
-                "test_joint_mae_deg": float(np.mean(deg)),
-                "test_tcp_mm": t["tcp_mm_mean"],
-                "predict_p50_ms": med * 1e3,
-                "net_points": args.tradeoff_net_points,
-                "predict_p50_ms_3000pts": med_full * 1e3,
-                "train_s": wall,
-                "ms_per_epoch": res.metrics["ms_per_epoch"],
-                "epochs": res.metrics["epochs_run"],
-                "n_train": res.metrics["n_train"],
-                "n_test": res.metrics["n_test"],
-            })
+            rows.append(
+                {
+                    "section": "tradeoff",
+                    "widths": label,
+                    "params": sum(p.numel() for p in m.net.parameters()),
+                    "val_loss": res.metrics["val_loss"],
+                    "test_joint_mae_deg": float(np.mean(deg)),
+                    "test_tcp_mm": t["tcp_mm_mean"],
+                    "predict_p50_ms": med * 1e3,
+                    "net_points": args.tradeoff_net_points,
+                    "predict_p50_ms_3000pts": med_full * 1e3,
+                    "train_s": wall,
+                    "ms_per_epoch": res.metrics["ms_per_epoch"],
+                    "epochs": res.metrics["epochs_run"],
+                    "n_train": res.metrics["n_train"],
+                    "n_test": res.metrics["n_test"],
+                }
+            )
             with (RESULTS_DIR / "predictor_tradeoff.jsonl").open("a") as f:
                 f.write(json.dumps(rows[-1]) + "\n")
     return rows
@@ -402,11 +480,17 @@ def _summary(detail: list[dict[str, Any]]) -> list[dict[str, Any]]:
             add(sec, m, f"batch {r['batch']} predictions/s", r["predictions_per_s"])
         elif sec == "d_train":
             add(sec, m, f"micro {r['micro_batch']} samples/s", r["samples_per_s"])
-            add(sec, m, f"micro {r['micro_batch']} eff (best)", r["eff_best"],
-                ">= 0.40" if m != "obb" else "")
+            add(
+                sec, m, f"micro {r['micro_batch']} eff (best)", r["eff_best"], ">= 0.40" if m != "obb" else ""
+            )
         elif sec == "e_epoch":
-            add(sec, m, "ms/epoch (595 samples)", r["ms_per_epoch_595"],
-                f"paper {r['paper_ms_per_epoch']:.0f}")
+            add(
+                sec,
+                m,
+                "ms/epoch (595 samples)",
+                r["ms_per_epoch_595"],
+                f"paper {r['paper_ms_per_epoch']:.0f}",
+            )
         elif sec == "tradeoff":
             add(sec, m, "test joint MAE deg", r["test_joint_mae_deg"])
             add(sec, m, "Predict (in-process) p50 ms", r["predict_p50_ms"])
@@ -422,8 +506,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     load0 = os.getloadavg()[0]
     if args.tradeoff_only:
         detail = tradeoff_rows(args)
-        return {"rows": _summary(detail), "detail": detail, "threads": threads,
-                "load_avg_1min_start": load0, "load_avg_1min_end": os.getloadavg()[0]}
+        return {
+            "rows": _summary(detail),
+            "detail": detail,
+            "threads": threads,
+            "load_avg_1min_start": load0,
+            "load_avg_1min_end": os.getloadavg()[0],
+        }
     detail = forward_rows(reps, threads)
     if not args.skip_grpc:
         detail += grpc_rows(reps, threads)

@@ -43,10 +43,7 @@ def _inspect(args: argparse.Namespace) -> int:
     rows = _table(ds)
     print(f"  {'class':<8} {'hand':<12} {'success':>8} {'failure':>8} {'total':>8}")
     for r in rows:
-        print(
-            f"  {r['object_class']:<8} {r['hand']:<12} {r['success']:>8} "
-            f"{r['failure']:>8} {r['total']:>8}"
-        )
+        print(f"  {r['object_class']:<8} {r['hand']:<12} {r['success']:>8} {r['failure']:>8} {r['total']:>8}")
     c = ds.counts()
     print("  by class:   " + ", ".join(f"{k}={v}" for k, v in sorted(c["by_class"].items())))
     print("  by hand:    " + ", ".join(f"{k}={v}" for k, v in sorted(c["by_hand"].items())))

@@ -107,8 +107,7 @@ def as_pose(value: Any, name: str) -> np.ndarray:
         a = T
     if a.shape != (4, 4):
         raise InvalidArgument(
-            f"{name} must be a 4x4 transform or a 7-vector (x,y,z,qw,qx,qy,qz), "
-            f"got shape {a.shape}"
+            f"{name} must be a 4x4 transform or a 7-vector (x,y,z,qw,qx,qy,qz), got shape {a.shape}"
         )
     if not np.all(np.isfinite(a)):
         raise InvalidArgument(f"{name} contains NaN or inf")
@@ -152,9 +151,7 @@ class Sample:
         if not np.all(np.isfinite(cloud)):
             raise InvalidArgument("cloud contains NaN or inf points; drop them before sampling")
         if self.object_class not in OBJECT_CLASSES:
-            raise InvalidArgument(
-                f"object_class must be one of {OBJECT_CLASSES}, got {self.object_class!r}"
-            )
+            raise InvalidArgument(f"object_class must be one of {OBJECT_CLASSES}, got {self.object_class!r}")
         if self.hand not in HANDS:
             raise InvalidArgument(f"hand must be one of {HANDS}, got {self.hand!r}")
         joints = np.asarray(self.joints, dtype=np.float64).copy()
@@ -202,8 +199,7 @@ def read_manifest(root: str | Path) -> dict[str, Any]:
         raise FailedPrecondition(f"{path} is not an {FORMAT_NAME} manifest")
     if manifest.get("version") != FORMAT_VERSION:
         raise FailedPrecondition(
-            f"{path} has format version {manifest.get('version')}, "
-            f"this code reads version {FORMAT_VERSION}"
+            f"{path} has format version {manifest.get('version')}, this code reads version {FORMAT_VERSION}"
         )
     return manifest
 
@@ -363,9 +359,7 @@ class Dataset:
 
     def subset(self, index: np.ndarray) -> Dataset:
         index = np.asarray(index)
-        return Dataset(
-            **{k: v[index] for k, v in self.arrays().items()}, root=self.root, meta=self.meta
-        )
+        return Dataset(**{k: v[index] for k, v in self.arrays().items()}, root=self.root, meta=self.meta)
 
     def filter(
         self,

@@ -172,5 +172,5 @@ class Predictor:
         """One forward per model (first calls allocate; keep that out of requests)."""
         rng = np.random.default_rng(0)
         for m in self.models:
-            cloud = rng.normal(scale=0.03, size=(1, m.num_points, 3)) + [-0.45, -0.05, 0.05]
+            cloud = rng.normal(scale=0.03, size=(1, m.num_points, 3)) + np.array([-0.45, -0.05, 0.05])
             m.predict(cloud.astype(np.float32))

@@ -81,11 +81,7 @@ def register(path: str | Path, checkpoint: str | Path, payload: dict[str, Any], 
     except ValueError:
         rel = str(ckpt)
     key = (payload["kind"], payload["object_class"], payload["hand"], payload["output"])
-    models = [
-        m
-        for m in reg["models"]
-        if (m["kind"], m["object_class"], m["hand"], m["output"]) != key
-    ]
+    models = [m for m in reg["models"] if (m["kind"], m["object_class"], m["hand"], m["output"]) != key]
     models.append(
         {
             "kind": key[0],

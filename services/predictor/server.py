@@ -195,7 +195,9 @@ class PredictorServicer(predictor_pb2_grpc.PredictorServiceServicer):
             current = joints_from_proto(req.current)
         return Request(cloud, class_name(cls_value), hand, kind_name(req.model), current)
 
-    def Predict(self, request: predictor_pb2.PredictRequest, context: grpc.ServicerContext) -> predictor_pb2.Prediction:
+    def Predict(
+        self, request: predictor_pb2.PredictRequest, context: grpc.ServicerContext
+    ) -> predictor_pb2.Prediction:
         r = self._request(request)
         return to_proto(self._engine().predict_batch([r])[0])
 

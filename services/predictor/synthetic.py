@@ -39,7 +39,7 @@ def _surface(rng: np.random.Generator, cls: str, n: int) -> tuple[np.ndarray, fl
     """Points in the object frame (origin on the table under the centroid) and height."""
     if cls == "ball":
         r = rng.uniform(0.03, 0.05)
-        return _sphere(rng, n, r) + [0.0, 0.0, r], 2 * r
+        return _sphere(rng, n, r) + np.array([0.0, 0.0, r]), 2 * r
     if cls == "bottle":
         r, h = rng.uniform(0.028, 0.04), rng.uniform(0.16, 0.24)
         n_side = int(n * 0.85)
@@ -53,7 +53,7 @@ def _surface(rng: np.random.Generator, cls: str, n: int) -> tuple[np.ndarray, fl
         r = rng.uniform(0.06, 0.085)
         v = _sphere(rng, n, r)
         v[:, 2] = -np.abs(v[:, 2])  # lower hemisphere, open at the top
-        return v + [0.0, 0.0, r], r
+        return v + np.array([0.0, 0.0, r]), r
     sx, sy, sz = rng.uniform(0.04, 0.09), rng.uniform(0.03, 0.06), rng.uniform(0.03, 0.08)
     face = rng.integers(0, 5, n)  # no bottom face
     u = rng.uniform(-0.5, 0.5, (n, 3))

@@ -235,9 +235,7 @@ def train(data: Dataset, cfg: TrainConfig) -> TrainResult:
     tr, va, te = sub.split(cfg.seed, cfg.split)
     y_tr = targets_of(tr, cfg.output)
     std = (
-        Standardizer.for_output(cfg.output)
-        if cfg.norm == "arm"
-        else Standardizer.from_data(y_tr, cfg.output)
+        Standardizer.for_output(cfg.output) if cfg.norm == "arm" else Standardizer.from_data(y_tr, cfg.output)
     )
     c_tr, y_tr = augment(tr.cloud, y_tr, cfg.augment_ratio, cfg.noise_sigma, cfg.seed + 1)
     x_tr = _inputs(cfg.kind, c_tr, cfg.net_points)
@@ -377,7 +375,9 @@ def _parse_net(s: str | None) -> dict[str, Any]:
     try:
         d = json.loads(s)
     except json.JSONDecodeError as exc:
-        raise InvalidArgument(f"--net must be a JSON object, e.g. '{{\"widths\": [64, 128, 256]}}': {exc}") from exc
+        raise InvalidArgument(
+            f"--net must be a JSON object, e.g. '{{\"widths\": [64, 128, 256]}}': {exc}"
+        ) from exc
     if not isinstance(d, dict):
         raise InvalidArgument("--net must be a JSON object")
     return d
@@ -430,8 +430,12 @@ def train_cli(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", default="models", help="folder for checkpoints, curves, results")
     p.add_argument("--registry", default=None, help="registry file (default OUT/registry.json)")
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--norm", choices=("arm", "data"), default="arm",
-                   help="output standardisation: Table 2 arm ranges or fitted to the labels")
+    p.add_argument(
+        "--norm",
+        choices=("arm", "data"),
+        default="arm",
+        help="output standardisation: Table 2 arm ranges or fitted to the labels",
+    )
     p.add_argument(
         "--net-points",
         type=int,
@@ -490,8 +494,14 @@ def train_cli(argv: Sequence[str] | None = None) -> int:
             sha = save_checkpoint(ckpt, res.payload)
             plot_history(res.history, out / "curves" / f"{name}.png", name)
             registry.register(reg_path, ckpt, res.payload, sha)
-            row = {"kind": kind, "object_class": cls, "hand": hand, "output": args.output,
-                   "checkpoint": str(ckpt), "metrics": res.metrics}
+            row = {
+                "kind": kind,
+                "object_class": cls,
+                "hand": hand,
+                "output": args.output,
+                "checkpoint": str(ckpt),
+                "metrics": res.metrics,
+            }
             rows.append(row)
             print(f"wrote {ckpt} (val loss {res.metrics['val_loss']:.4g})")
         table = results_table(rows)

@@ -85,9 +85,7 @@ def _own_checks(q: np.ndarray, frames: np.ndarray, height: float, config: Valida
     reasons: list[str] = []
     lo, hi = kinematics.JOINT_LOWER, kinematics.JOINT_UPPER
     for i in np.flatnonzero((q < lo) | (q > hi)):
-        reasons.append(
-            f"joint {i + 1} = {q[i]:.4f} rad is outside the UR5 limits [{lo[i]:.4f}, {hi[i]:.4f}]"
-        )
+        reasons.append(f"joint {i + 1} = {q[i]:.4f} rad is outside the UR5 limits [{lo[i]:.4f}, {hi[i]:.4f}]")
     if height < config.table_margin:
         reasons.append(
             f"TCP is {height * 1000:.1f} mm above the table; at least "

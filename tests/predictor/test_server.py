@@ -64,8 +64,7 @@ def test_tcp_output_model_gets_joints_from_ik(tiny_models, tiny_dataset):
     assert m.output == "tcp"
     r = p.predict(ds.cloud[0], "bottle", "five_finger", "min_pnet")
     if np.all(np.isfinite(r.joints)):  # reachable: FK of the IK joints is the TCP
-        np.testing.assert_allclose(kinematics.fk(r.joints, T_FLANGE_TCP["five_finger"]), r.tcp,
-                                   atol=1e-6)
+        np.testing.assert_allclose(kinematics.fk(r.joints, T_FLANGE_TCP["five_finger"]), r.tcp, atol=1e-6)
         assert r.validation.fk_tcp_error < 1e-6
     else:
         assert not r.validation.ok and "not reachable" in r.validation.reasons[0]
@@ -107,8 +106,9 @@ def _start(registry_path, perception_addr=None, **options):
         cell.services["perception"] = type(cell.services["perception"])(
             **{**cell.services["perception"].__dict__, "address": perception_addr}
         )
-    ctx = make_context("predictor", cell, address="127.0.0.1:0",
-                       options={"registry": str(registry_path), **options})
+    ctx = make_context(
+        "predictor", cell, address="127.0.0.1:0", options={"registry": str(registry_path), **options}
+    )
     server, port, _ = serve(ctx, build)
     return ctx, server, grpc.insecure_channel(f"127.0.0.1:{port}")
 
@@ -123,19 +123,23 @@ def client(tiny_models, perception):
 
 
 def _req(cloud, cls=BALL, hand=TWO, **kw):
-    return predictor_pb2.PredictRequest(cloud=cloud_to_proto(cloud, "base"), object_class=cls,
-                                        hand=hand, **kw)
+    return predictor_pb2.PredictRequest(
+        cloud=cloud_to_proto(cloud, "base"), object_class=cls, hand=hand, **kw
+    )
 
 
 def test_health_serving_and_list_models(client):
     stub, ch = client
     h = health_pb2_grpc.HealthStub(ch).Check(
-        health_pb2.HealthCheckRequest(service="eyegrasp.v1.PredictorService"), timeout=5)
+        health_pb2.HealthCheckRequest(service="eyegrasp.v1.PredictorService"), timeout=5
+    )
     assert h.status == health_pb2.HealthCheckResponse.SERVING
     models = stub.ListModels(predictor_pb2.ListModelsRequest(), timeout=5).models
     assert len(models) == 5
     assert {(m.model, m.object_class, m.hand) for m in models} >= {
-        (predictor_pb2.MODEL_KIND_MIN_PNET, BALL, TWO), (predictor_pb2.MODEL_KIND_CNN, BOTTLE, FIVE)}
+        (predictor_pb2.MODEL_KIND_MIN_PNET, BALL, TWO),
+        (predictor_pb2.MODEL_KIND_CNN, BOTTLE, FIVE),
+    }
     assert all(m.num_points == NPTS and m.checkpoint.endswith(".pt") for m in models)
 
 
@@ -148,8 +152,9 @@ def test_predict_inline(client, tiny_dataset, tiny_models):
     q = joints_from_proto(res.joints)
     expected = Predictor.from_registry(tiny_models).predict(ds.cloud[0], "ball", "two_finger")
     np.testing.assert_allclose(q, expected.joints, atol=1e-5)
-    np.testing.assert_allclose(pose_from_proto(res.tcp),
-                               kinematics.fk(q, T_FLANGE_TCP["two_finger"]), atol=1e-6)
+    np.testing.assert_allclose(
+        pose_from_proto(res.tcp), kinematics.fk(q, T_FLANGE_TCP["two_finger"]), atol=1e-6
+    )
     assert res.validation.ok == expected.validation.ok
     assert list(res.validation.reasons) == expected.validation.reasons
     assert res.inference_time > 0
@@ -186,25 +191,53 @@ def test_predict_batch(client, tiny_dataset):
     [
         (lambda c: _req(c[:10]), grpc.StatusCode.INVALID_ARGUMENT, f"takes {NPTS}"),
         (lambda c: _req(np.full_like(c, np.nan)), grpc.StatusCode.INVALID_ARGUMENT, "NaN"),
-        (lambda c: predictor_pb2.PredictRequest(cloud=common_pb2.PointCloud(count=0), object_class=BALL,
-                                                hand=TWO), grpc.StatusCode.INVALID_ARGUMENT, "0 points"),
-        (lambda c: predictor_pb2.PredictRequest(
-            cloud=common_pb2.PointCloud(count=NPTS, xyz=b"\0" * 12), object_class=BALL, hand=TWO),
-         grpc.StatusCode.INVALID_ARGUMENT, "bytes"),
-        (lambda c: _req(c, cls=common_pb2.OBJECT_CLASS_UNSPECIFIED), grpc.StatusCode.INVALID_ARGUMENT,
-         "object_class"),
-        (lambda c: _req(c, hand=common_pb2.GRIPPER_KIND_UNSPECIFIED), grpc.StatusCode.INVALID_ARGUMENT,
-         "GripperKind"),
+        (
+            lambda c: predictor_pb2.PredictRequest(
+                cloud=common_pb2.PointCloud(count=0), object_class=BALL, hand=TWO
+            ),
+            grpc.StatusCode.INVALID_ARGUMENT,
+            "0 points",
+        ),
+        (
+            lambda c: predictor_pb2.PredictRequest(
+                cloud=common_pb2.PointCloud(count=NPTS, xyz=b"\0" * 12), object_class=BALL, hand=TWO
+            ),
+            grpc.StatusCode.INVALID_ARGUMENT,
+            "bytes",
+        ),
+        (
+            lambda c: _req(c, cls=common_pb2.OBJECT_CLASS_UNSPECIFIED),
+            grpc.StatusCode.INVALID_ARGUMENT,
+            "object_class",
+        ),
+        (
+            lambda c: _req(c, hand=common_pb2.GRIPPER_KIND_UNSPECIFIED),
+            grpc.StatusCode.INVALID_ARGUMENT,
+            "GripperKind",
+        ),
         (lambda c: _req(c, model=7), grpc.StatusCode.INVALID_ARGUMENT, "model kind"),
-        (lambda c: predictor_pb2.PredictRequest(object_class=BALL, hand=TWO),
-         grpc.StatusCode.INVALID_ARGUMENT, "no cloud"),
-        (lambda c: predictor_pb2.PredictRequest(
-            cloud=cloud_to_proto(c, "camera"), object_class=BALL, hand=TWO),
-         grpc.StatusCode.INVALID_ARGUMENT, "base frame"),
-        (lambda c: _req(c, cls=common_pb2.OBJECT_CLASS_BOWL), grpc.StatusCode.FAILED_PRECONDITION,
-         "no model for class 'bowl'"),
-        (lambda c: _req(c, current=common_pb2.JointState(position=[0.0, 1.0])),
-         grpc.StatusCode.INVALID_ARGUMENT, "6"),
+        (
+            lambda c: predictor_pb2.PredictRequest(object_class=BALL, hand=TWO),
+            grpc.StatusCode.INVALID_ARGUMENT,
+            "no cloud",
+        ),
+        (
+            lambda c: predictor_pb2.PredictRequest(
+                cloud=cloud_to_proto(c, "camera"), object_class=BALL, hand=TWO
+            ),
+            grpc.StatusCode.INVALID_ARGUMENT,
+            "base frame",
+        ),
+        (
+            lambda c: _req(c, cls=common_pb2.OBJECT_CLASS_BOWL),
+            grpc.StatusCode.FAILED_PRECONDITION,
+            "no model for class 'bowl'",
+        ),
+        (
+            lambda c: _req(c, current=common_pb2.JointState(position=[0.0, 1.0])),
+            grpc.StatusCode.INVALID_ARGUMENT,
+            "6",
+        ),
     ],
 )
 def test_bad_input(client, tiny_dataset, make, code, match):
@@ -256,21 +289,28 @@ def test_streamed_cloud_is_cached_and_predicted(tiny_models, tiny_dataset):
     ds = load_dataset(tiny_dataset)
     p = Predictor.from_registry(tiny_models)
     sv = PredictorServicer(p, PredictorOptions(publish=True, cache_size=2))
-    oc = perception_pb2.ObjectCloud(cloud_id="z1", detection=perception_pb2.Detection(object_class=BALL),
-                                    cloud=cloud_to_proto(ds.cloud[1], "base"))
+    oc = perception_pb2.ObjectCloud(
+        cloud_id="z1",
+        detection=perception_pb2.Detection(object_class=BALL),
+        cloud=cloud_to_proto(ds.cloud[1], "base"),
+    )
     cid, pred = sv.on_cloud(oc.SerializeToString())
     assert cid == "z1" and pred is not None
     assert pred.model_id.startswith("min_pnet/ball/two_finger")
-    np.testing.assert_allclose(list(pred.joints.position),
-                               p.predict(ds.cloud[1], "ball", "two_finger").joints, atol=1e-6)
+    np.testing.assert_allclose(
+        list(pred.joints.position), p.predict(ds.cloud[1], "ball", "two_finger").joints, atol=1e-6
+    )
     # cached for cloud_id lookups without perception; the cache is bounded
     assert sv._fetch("z1").cloud_id == "z1"
     for k in ("z2", "z3"):
         sv.on_cloud(perception_pb2.ObjectCloud(cloud_id=k, cloud=oc.cloud).SerializeToString())
     assert sv.cache.get("z1") is None and sv.cache.get("z3") is not None
     # a cloud the models cannot take is logged, not raised into the Zenoh thread
-    bad = perception_pb2.ObjectCloud(cloud_id="z4", detection=perception_pb2.Detection(object_class=BALL),
-                                     cloud=cloud_to_proto(ds.cloud[1][:5], "base"))
+    bad = perception_pb2.ObjectCloud(
+        cloud_id="z4",
+        detection=perception_pb2.Detection(object_class=BALL),
+        cloud=cloud_to_proto(ds.cloud[1][:5], "base"),
+    )
     assert sv.on_cloud(bad.SerializeToString()) == ("z4", None)
 
 
@@ -284,21 +324,30 @@ def test_service_process_starts_serves_and_stops_on_sigterm(tiny_models, tiny_da
 
     root = Path(__file__).resolve().parents[2]
     cfg = tmp_path / "cell.toml"
-    cfg.write_text((root / "configs" / "fake_cell.toml").read_text()
-                   + f'\n[services.predictor.options]\nregistry = "{tiny_models}"\n')
-    proc = subprocess.Popen([sys.executable, "-m", "services.predictor", "--config", str(cfg),
-                             "--address", "127.0.0.1:0"], cwd=root, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    cfg.write_text(
+        (root / "configs" / "fake_cell.toml").read_text()
+        + f'\n[services.predictor.options]\nregistry = "{tiny_models}"\n'
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.predictor", "--config", str(cfg), "--address", "127.0.0.1:0"],
+        cwd=root,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     try:
         line = proc.stdout.readline()
         m = re.search(r"listening on (\S+)", line)
         assert m, line + proc.stderr.read()
         ch = grpc.insecure_channel(m.group(1))
-        h = health_pb2_grpc.HealthStub(ch).Check(health_pb2.HealthCheckRequest(service=""),
-                                                 timeout=30, wait_for_ready=True)
+        h = health_pb2_grpc.HealthStub(ch).Check(
+            health_pb2.HealthCheckRequest(service=""), timeout=30, wait_for_ready=True
+        )
         assert h.status == health_pb2.HealthCheckResponse.SERVING
         res = predictor_pb2_grpc.PredictorServiceStub(ch).Predict(
-            _req(load_dataset(tiny_dataset).cloud[0]), timeout=10)
+            _req(load_dataset(tiny_dataset).cloud[0]), timeout=10
+        )
         assert len(res.joints.position) == 6
         ch.close()
         proc.send_signal(signal.SIGTERM)

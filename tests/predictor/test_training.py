@@ -115,9 +115,17 @@ def test_micro_batches_give_the_full_batch_gradient(tiny_dataset):
     ds = load_dataset(tiny_dataset)
     runs = []
     for micro in (32, 3):
-        cfg = TrainConfig(kind="min_pnet", object_class="ball", hand="two_finger", epochs=2,
-                          patience=5, micro_batch=micro, net={**TINY_NET["min_pnet"], "dropout": 0.0},
-                          progress=False, augment_ratio=0.0)
+        cfg = TrainConfig(
+            kind="min_pnet",
+            object_class="ball",
+            hand="two_finger",
+            epochs=2,
+            patience=5,
+            micro_batch=micro,
+            net={**TINY_NET["min_pnet"], "dropout": 0.0},
+            progress=False,
+            augment_ratio=0.0,
+        )
         runs.append(train(ds, cfg))
     a, b = (r.payload["state_dict"] for r in runs)
     for k in a:
@@ -126,16 +134,21 @@ def test_micro_batches_give_the_full_batch_gradient(tiny_dataset):
 
 def test_training_uses_successful_grasps_of_one_combo(tiny_dataset):
     ds = load_dataset(tiny_dataset)
-    res = train(ds, TrainConfig(kind="obb", object_class="ball", hand="two_finger", epochs=2,
-                                progress=False, net=TINY_NET["obb"]))
+    res = train(
+        ds,
+        TrainConfig(
+            kind="obb", object_class="ball", hand="two_finger", epochs=2, progress=False, net=TINY_NET["obb"]
+        ),
+    )
     ok = ds.filter(object_class="ball", hand="two_finger", success=True)
     m = res.metrics
     assert m["n_train_base"] + m["n_val"] + m["n_test"] == len(ok) < 24
     assert res.payload["dataset_hash"] == dataset_hash(ok)
     assert m["n_train"] == m["n_train_base"] + round(PAPER_AUGMENT_RATIO * m["n_train_base"])
     t = m["test"]
-    assert set(t["per_output_mae"]) == {f"{n}_deg" for n in
-                                        ("base", "shoulder", "elbow", "wrist1", "wrist2", "wrist3")}
+    assert set(t["per_output_mae"]) == {
+        f"{n}_deg" for n in ("base", "shoulder", "elbow", "wrist1", "wrist2", "wrist3")
+    }
     assert t["tcp_mm_mean"] > 0
 
 
@@ -150,8 +163,17 @@ def test_training_refuses_missing_data(tiny_dataset):
 # --- checkpoints --------------------------------------------------------------------------
 def test_checkpoint_round_trip_gives_identical_outputs(tiny_dataset, tmp_path):
     ds = load_dataset(tiny_dataset)
-    res = train(ds, TrainConfig(kind="min_pnet", object_class="ball", hand="two_finger", epochs=3,
-                                net=TINY_NET["min_pnet"], progress=False))
+    res = train(
+        ds,
+        TrainConfig(
+            kind="min_pnet",
+            object_class="ball",
+            hand="two_finger",
+            epochs=3,
+            net=TINY_NET["min_pnet"],
+            progress=False,
+        ),
+    )
     path = tmp_path / "m.pt"
     sha = save_checkpoint(path, res.payload)
     a = load_network(path)
@@ -205,13 +227,15 @@ def test_unreadable_checkpoints(tmp_path):
 def test_registry_lists_and_replaces(tiny_models, tmp_path):
     ents, prefs = registry.entries(tiny_models)
     keys = sorted((e.kind, e.object_class, e.hand, e.output) for e in ents)
-    assert keys == sorted([
-        ("cnn", "ball", "two_finger", "joints"),
-        ("min_pnet", "ball", "two_finger", "joints"),
-        ("obb", "ball", "two_finger", "joints"),
-        ("cnn", "bottle", "five_finger", "joints"),
-        ("min_pnet", "bottle", "five_finger", "tcp"),
-    ])
+    assert keys == sorted(
+        [
+            ("cnn", "ball", "two_finger", "joints"),
+            ("min_pnet", "ball", "two_finger", "joints"),
+            ("obb", "ball", "two_finger", "joints"),
+            ("cnn", "bottle", "five_finger", "joints"),
+            ("min_pnet", "bottle", "five_finger", "tcp"),
+        ]
+    )
     assert prefs["two_finger"][0] == "min_pnet" and prefs["five_finger"][0] == "cnn"
     assert all(e.checkpoint.is_file() for e in ents)
     # registering the same key again replaces the entry
@@ -227,8 +251,24 @@ def test_registry_lists_and_replaces(tiny_models, tmp_path):
 def test_train_cli_all(tiny_dataset, tmp_path, capsys):
     out = tmp_path / "models"
     net = json.dumps(TINY_NET)
-    rc = train_main(["--data", str(tiny_dataset), "--all", "--epochs", "2", "--patience", "2",
-                     "--out", str(out), "--net", net, "--no-progress", "--threads", "1"])
+    rc = train_main(
+        [
+            "--data",
+            str(tiny_dataset),
+            "--all",
+            "--epochs",
+            "2",
+            "--patience",
+            "2",
+            "--out",
+            str(out),
+            "--net",
+            net,
+            "--no-progress",
+            "--threads",
+            "1",
+        ]
+    )
     assert rc == 0
     ents, _ = registry.entries(out / "registry.json")
     assert len(ents) == 6  # 3 kinds x 2 (class, hand) combos present
@@ -262,8 +302,18 @@ def test_net_points_subset_is_consistent_and_order_independent(tiny_dataset, tmp
     shuffled = np.stack([x[rng.permutation(len(x))] for x in c])
     np.testing.assert_array_equal(subsample_points(shuffled, 16), sub)
     assert subsample_points(c, 0) is c or np.array_equal(subsample_points(c, 0), c)
-    res = train(ds, TrainConfig(kind="min_pnet", object_class="ball", hand="two_finger", epochs=2,
-                                net=TINY_NET["min_pnet"], progress=False, net_points=16))
+    res = train(
+        ds,
+        TrainConfig(
+            kind="min_pnet",
+            object_class="ball",
+            hand="two_finger",
+            epochs=2,
+            net=TINY_NET["min_pnet"],
+            progress=False,
+            net_points=16,
+        ),
+    )
     save_checkpoint(tmp_path / "m.pt", res.payload)
     m = load_network(tmp_path / "m.pt")
     assert m.net_points == 16 and m.num_points == NPTS  # takes N-point clouds, sees 16
@@ -272,8 +322,14 @@ def test_net_points_subset_is_consistent_and_order_independent(tiny_dataset, tmp
 
 def test_data_fitted_standardisation():
     rng = np.random.default_rng(0)
-    y = np.c_[rng.uniform(-0.5, 0.3, 50), rng.uniform(-1.6, -1.1, 50), rng.uniform(1.5, 2.4, 50),
-              rng.uniform(-2.3, -1.8, 50), np.full(50, -np.pi / 2), rng.uniform(-1.9, -1.7, 50)]
+    y = np.c_[
+        rng.uniform(-0.5, 0.3, 50),
+        rng.uniform(-1.6, -1.1, 50),
+        rng.uniform(1.5, 2.4, 50),
+        rng.uniform(-2.3, -1.8, 50),
+        np.full(50, -np.pi / 2),
+        rng.uniform(-1.9, -1.7, 50),
+    ]
     s = Standardizer.from_data(y, "joints")
     z = s.forward(y)
     assert np.all(np.abs(z) <= 1 / 1.2 + 1e-9)  # 10 % margin on each side

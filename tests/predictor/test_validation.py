@@ -49,11 +49,11 @@ def test_joint_limits(good, cfg):
 
 @pytest.mark.parametrize("cfg", CONFIGS)
 def test_tcp_below_table_margin(cfg):
-    T, q = grasp_label(np.array([-0.45, -0.05]), 0.003, "ball", "two_finger")
+    _, q = grasp_label(np.array([-0.45, -0.05]), 0.003, "ball", "two_finger")
     r = validate(q, None, "two_finger", cfg)  # TCP 3 mm above the table, margin 5 mm
-    assert not r.ok and any("table" in m and "margin" in m or "required" in m for m in r.reasons)
+    assert not r.ok and any(("table" in m and "margin" in m) or "required" in m for m in r.reasons)
     assert r.tcp_height == pytest.approx(0.003, abs=1e-9)
-    T2, q2 = grasp_label(np.array([-0.45, -0.05]), 0.03, "ball", "two_finger")
+    _, q2 = grasp_label(np.array([-0.45, -0.05]), 0.03, "ball", "two_finger")
     assert validate(q2, None, "two_finger", cfg).ok
 
 
