@@ -211,3 +211,29 @@ def test_ur_backend_unavailable_without_controller() -> None:
         be.state()
     be.close()
     assert grpc  # the module imports cleanly without a controller
+
+
+def test_program_dying_on_the_controller_ends_the_motion_early() -> None:
+    """A program the controller aborts (here: a movej outside the joint limits, which
+    the Arm would have refused; sent straight to the backend) ends with a reason
+    instead of waiting for its deadline."""
+    from services.arm.backends.ur import URArm
+    from services.arm.core import MoveJCommand
+    from services.arm.motion import JointPath
+
+    ctl = FakeURController(time_scale=10.0).start()
+    try:
+        opts = ArmOptions(ur_dashboard_port=ctl.dashboard_port, ur_secondary_port=ctl.secondary_port,
+                          ur_rtde_port=ctl.rtde_port)
+        be = URArm(opts)
+        be.connect()
+        q0 = be.state().q
+        bad = q0.copy()
+        bad[2] = 3.5  # elbow beyond pi
+        out = be.move_j(MoveJCommand(bad, 1.05, 1.4, 0.0, JointPath.joint_line(q0, bad)))
+        assert not out.reached and out.reason == "program ended early"
+        assert any("joint limits" in e for e in ctl.errors)
+        np.testing.assert_allclose(be.state().q, q0)
+        be.close()
+    finally:
+        ctl.close()

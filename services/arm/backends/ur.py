@@ -364,6 +364,10 @@ class URArm(ArmBackend):
                         return self._outcome(st, q_target, t_start, "", t_done)
                     if smp.done > pid:
                         return self._outcome(st, q_target, t_start, "stopped")
+                    if smp.started == pid and smp.done < pid:
+                        # ours started and stopped without writing its end marker: a
+                        # runtime error in the controller (limits, singularity, ...)
+                        return self._outcome(st, q_target, t_start, "program ended early")
             left = deadline - time.monotonic()
             if left <= 0:
                 raise DeadlineExceeded(
