@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -17,17 +18,22 @@ def limit_threads(n: int = 1) -> None:
 
     On the 2-core target a (307200x3)@(3x3) product took 33-155 ms with OpenBLAS
     threading against 4 ms single-threaded (shared/notes/simulation.md), so every
-    service runs with a deliberate, small thread count. Environment variables only
-    affect libraries loaded later; threadpoolctl-free: BLAS pools already loaded are
-    limited through torch and the env for child processes.
+    service runs with a deliberate, small thread count. The environment variables
+    reach libraries loaded later and child processes; BLAS/OpenMP pools already
+    loaded (numpy's OpenBLAS) are limited through threadpoolctl.
     """
     if n < 1:
         raise ValueError(f"thread count must be >= 1, got {n}")
     for var in _THREAD_VARS:
         os.environ[var] = str(n)
-    try:
-        import torch
-    except ImportError:  # pragma: no cover - torch is a dependency
+    # torch reads OMP_NUM_THREADS when it is first imported; only a torch that is
+    # already loaded needs telling. Importing it here would cost every service
+    # process seconds of start-up for a library most of them never use.
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=n)
+    torch = sys.modules.get("torch")
+    if torch is None:
         return
     torch.set_num_threads(n)
     with contextlib.suppress(RuntimeError):  # can only be set before first use
