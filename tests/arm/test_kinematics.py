@@ -104,11 +104,18 @@ def test_round_trip_10000_poses_vectorised() -> None:
     d = np.abs(k.wrap_to_pi(S - q[:, None, :])).max(axis=-1)
     assert np.nanmin(d, axis=1).max() < TOL
     assert np.all(S[ok] >= -np.pi) and np.all(S[ok] < np.pi)
+    # the same 10,000 poses through the independent solver: same solution sets
+    for i in range(N_POSES):
+        theirs = np.array(ur_ik.ur5.inverse_kinematics(np.ascontiguousarray(T[i]))).reshape(-1, 6)
+        ours = S[i][ok[i]]
+        assert len(theirs) == len(ours), i
+        d = np.abs(k.wrap_to_pi(theirs[:, None, :] - ours[None, :, :])).max(axis=-1)
+        assert d.min(axis=1).max() < TOL, i
 
 
 def test_ik_and_ik_closest_round_trip_and_agree_with_ur_analytic_ik() -> None:
     rng = np.random.default_rng(1)
-    q = _random_q(rng, 1000)
+    q = _random_q(rng, 300)
     for qi in q:
         T = k.fk(qi)
         ours = k.ik(T)

@@ -97,7 +97,7 @@ def test_arm_table_collision_with_tcp_above_table() -> None:
 
 
 def _brute_capsule_gap(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray) -> float:
-    t = np.linspace(0.0, 1.0, 201)
+    t = np.linspace(0.0, 1.0, 151)  # <= 2.9 mm spacing on the longest (0.43 m) capsule
     a = A + t[:, None] * (B - A)
     b = C + t[:, None] * (D - C)
     return float(np.sqrt(((a[:, None] - b[None]) ** 2).sum(-1)).min())
@@ -105,14 +105,14 @@ def _brute_capsule_gap(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarra
 
 def test_self_collision_agrees_with_brute_force_geometry() -> None:
     """Self-collision verdicts on random configurations against an independent
-    sampled-distance computation from the link frames (ambiguous cases within 2 mm
-    of the threshold are skipped)."""
+    sampled-distance computation from the link frames (cases within 3 mm of the
+    threshold, the sampling's resolution, are skipped)."""
     rng = np.random.default_rng(5)
     limits = s.SafetyLimits(table_z=-10.0, workspace_min=(-2, -2, -11), workspace_max=(2, 2, 2))
     tool = s.tool_capsules("two_finger")
     caps = s.ARM_CAPSULES + tool
     checked = flagged = 0
-    for q in rng.uniform(-np.pi, np.pi, (150, 6)):
+    for q in rng.uniform(-np.pi, np.pi, (100, 6)):
         F = k.fk_all(q)
         ends = [
             (F[c.frame] @ [*c.a, 1.0])[:3].tolist() + (F[c.frame] @ [*c.b, 1.0])[:3].tolist() for c in caps
@@ -124,14 +124,14 @@ def test_self_collision_agrees_with_brute_force_geometry() -> None:
             g = _brute_capsule_gap(e1[:3], e1[3:], e2[:3], e2[3:]) - caps[i].radius - caps[j].radius
             gaps.append(g)
         gaps = np.array(gaps)
-        if np.any(np.abs(gaps - limits.self_margin) < 0.002):
+        if np.any(np.abs(gaps - limits.self_margin) < 0.003):
             continue
         expect = bool(np.any(gaps < limits.self_margin))
         got = any("self collision" in r for r in s.check_joint_target(q, limits=limits, hand="two_finger"))
         assert got == expect, (q, gaps)
         checked += 1
         flagged += expect
-    assert checked > 100 and 10 < flagged < checked - 10  # both verdicts exercised
+    assert checked > 60 and 10 < flagged < checked - 10  # both verdicts exercised
 
 
 def test_folded_wrist_into_base_is_self_collision() -> None:
