@@ -9,6 +9,7 @@ tests) and the simulated cell across processes.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -152,7 +153,8 @@ class GrpcCell:
     answer UNIMPLEMENTED)."""
 
     def __init__(self, channels: dict[str, grpc.Channel], *,
-                 send_cloud: bool = True, direct_sim: bool = False) -> None:
+                 send_cloud: bool = True, direct_sim: bool = False,
+                 settle_s: float = 0.0) -> None:
         needed = ("sim", "perception") if direct_sim else ("arm", "gripper", "perception")
         missing = [n for n in needed if n not in channels]
         if missing:
@@ -164,6 +166,11 @@ class GrpcCell:
         # direct_sim: arm and gripper commands go straight to the SimService (same
         # semantics, one hop less), e.g. for data collection with an in-process sim.
         self.direct_sim = direct_sim
+        # Sim cells: after each arm motion, advance the sim by settle_s (SimService.Step)
+        # so the servoed arm comes to rest before the next command (the sim returns a
+        # motion once |qd| < 0.02 rad/s and holds time still between calls, while the
+        # arm service refuses a new motion above 0.01 rad/s). 0 = off.
+        self.settle_s = settle_s
         self._stubs(channels)
 
     def _stubs(self, channels: dict[str, grpc.Channel]) -> None:
@@ -225,17 +232,44 @@ class GrpcCell:
                                    distractors=spec.distractors)
         return self._start("sim.Reset", self.sim.Reset, req, timeout, poses_from_scene)
 
+    def _settled(self, name: str, method: Any, request: Any, timeout: float) -> FutureCall[Any]:
+        """The motion, then (sim cells with settle_s > 0) a SimService.Step; the call
+        finishes with the motion's result once both are done."""
+        fut = method.future(request, timeout=max(0.001, timeout))
+        if self.sim is None or self.settle_s <= 0:
+            return FutureCall(name, fut, _checked(name, _motion), map_error)
+        import concurrent.futures
+
+        t_end = time.monotonic() + timeout
+        done: concurrent.futures.Future[Any] = concurrent.futures.Future()
+
+        def after_motion(f: Any) -> None:
+            if f.cancelled():
+                done.set_exception(grpc.FutureCancelledError())
+                return
+            if f.exception() is not None:
+                done.set_exception(f.exception())
+                return
+            step = self.sim.Step.future(sim_pb2.SimStepRequest(duration=self.settle_s),
+                                        timeout=max(0.001, t_end - time.monotonic()))
+            step.add_done_callback(lambda _s: done.set_result(f.result()))
+
+        fut.add_done_callback(after_motion)
+        call = FutureCall(name, done, _checked(name, _motion), map_error)
+        call.cancel = fut.cancel  # type: ignore[method-assign]  # cancelling stops the arm
+        return call
+
     def move_j(self, q: np.ndarray, *, timeout: float):
         req = arm_pb2.MoveJRequest(q=[float(v) for v in q])
         if self.direct_sim:
             return self._start("sim.ArmMoveJ", self.sim.ArmMoveJ, req, timeout, _motion)
-        return self._start("arm.MoveJ", self.arm.MoveJ, req, timeout, _motion)
+        return self._settled("arm.MoveJ", self.arm.MoveJ, req, timeout)
 
     def move_l(self, T_base_tcp: np.ndarray, *, timeout: float):
         req = arm_pb2.MoveLRequest(pose=convert.pose_to_proto(T_base_tcp))
         if self.direct_sim:
             return self._start("sim.ArmMoveL", self.sim.ArmMoveL, req, timeout, _motion)
-        return self._start("arm.MoveL", self.arm.MoveL, req, timeout, _motion)
+        return self._settled("arm.MoveL", self.arm.MoveL, req, timeout)
 
     def stop_arm(self, *, timeout: float):
         conv = (lambda s: convert.joints_from_proto(s.joints))  # noqa: E731

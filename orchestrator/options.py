@@ -53,6 +53,9 @@ class OrchestratorOptions:
     close_force: float = 0.0
     reset_timeout: float = 30.0
     judge_timeout: float = 10.0
+    # sim cells: simulated seconds to let the arm settle after each motion through the
+    # arm service (SimService.Step); 0 = off
+    sim_settle_s: float = 0.1
     # after a fault: how long to wait for the services to be SERVING again, s
     recover_timeout: float = 120.0
     # cell poses of cells without a simulator (the sim's SceneInfo gives its own), rad

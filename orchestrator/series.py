@@ -288,7 +288,7 @@ class SimCellRun:
         # The predictor is optional: without trained models it stays NOT_SERVING and
         # the series falls back to the oracle (loudly).
         self.supervisor.start(optional={"predictor"})
-        self.cell = GrpcCell.from_config(self.cfg)
+        self.cell = GrpcCell.from_config(self.cfg, settle_s=self.opts.sim_settle_s)
         return self
 
     def __exit__(self, *exc: object) -> None:

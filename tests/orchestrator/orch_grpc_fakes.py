@@ -164,6 +164,10 @@ class Sim(sim_pb2_grpc.SimServiceServicer):
         return sim_pb2.JudgeResult(grasp_success=ok, place_success=ok, max_lift=0.15 if ok else 0,
                                    reason="" if ok else "object not lifted")
 
+    def Step(self, request, context):
+        self.s.enter("Step", context)
+        return sim_pb2.SimStepResponse(sim_time=request.duration)
+
     def Capture(self, request, context):
         self.s.enter("SimCapture", context)
         return common_pb2.RGBDFrame(rgb=convert.image_to_proto(np.zeros((6, 8, 3), np.uint8), "rgb8"))

@@ -94,3 +94,31 @@ def test_reset_failure_is_recorded(servers) -> None:
     fs.servers["sim"].stop(0).wait()
     r = run_trial(TrialSpec(0, 0, "ball", "two_finger", "oracle"), cell)
     assert r.final_state == "fault" and r.failed_state == "reset" and "UNAVAILABLE" in r.reason
+
+
+def test_settle_step_follows_every_arm_motion(servers) -> None:
+    fs, _ = servers
+    cell = GrpcCell(fs.channels(), settle_s=0.1)
+    try:
+        r = run_trial(TrialSpec(0, 0, "ball", "two_finger", "oracle"), cell)
+    finally:
+        cell.close()
+    assert r.final_state == "done"
+    calls = fs.script.calls
+    motions = [i for i, c in enumerate(calls) if c in ("MoveJ", "MoveL")]
+    assert len(motions) == 8 and all(calls[i + 1] == "Step" for i in motions)
+    assert calls.count("Step") == 8
+
+
+def test_settled_motion_that_hangs_is_cancelled(servers) -> None:
+    fs, _ = servers
+    fs.script.hang.add("MoveJ")
+    cell = GrpcCell(fs.channels(), settle_s=0.1)
+    timeouts = {**DEFAULT_TIMEOUTS, State.HOME: 0.3}
+    try:
+        r = run_trial(TrialSpec(0, 0, "ball", "two_finger", "oracle"), cell,
+                      TrialOptions(machine=MachineOptions(timeouts=timeouts)))
+    finally:
+        cell.close()
+    assert r.final_state == "fault" and r.failed_state == "home" and r.arm_stopped
+    assert fs.script.cancelled == ["MoveJ"] and "Step" not in fs.script.calls
