@@ -173,7 +173,7 @@ class ArmModel:
 
     def stop(self, deceleration: float) -> None:
         """Decelerate the motion in progress at ``deceleration`` (rad/s^2 of the
-        leading joint, in controller time at full speed scaling)."""
+        leading joint, in controller time, whatever the speed slider says)."""
         with self._cond:
             t = self._clock()
             self._update(t)
@@ -182,7 +182,9 @@ class ArmModel:
                 return
             tau = self._tau(t) - a.tau0
             s, sd = a.profile.at(tau)
-            acc = deceleration / max(a.path.lead_gain, 1e-9)
+            # in trajectory time; the speed slider must not soften a stop, so undo it:
+            # d2s/dc2 = acc * scaling^2 (the slow-motion fault does slow it)
+            acc = deceleration / max(a.path.lead_gain, 1e-9) / self._scaling**2
             if isinstance(a.profile, Decel) and a.profile.a >= acc:
                 return  # already stopping at least as hard
             self._active = _Active(a.mid, a.path, Decel(s, sd, acc), self._tau(t), a.c_start,

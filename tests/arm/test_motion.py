@@ -156,3 +156,21 @@ def test_model_timing_stop_scaling_and_halt_exact() -> None:
     # a path that does not start at the current joints is refused
     with pytest.raises(FailedPrecondition, match="does not start"):
         arm.start(JointPath.joint_line(HOME + 0.1, HOME), trapezoid(0.1, 1.0, 1.0))
+
+
+def test_stop_deceleration_is_not_softened_by_the_speed_slider() -> None:
+    clk = Clock()
+    arm = m.ArmModel(HOME, time_scale=1.0, clock=clk)
+    arm.set_speed_scaling(0.5)
+    q2 = HOME.copy()
+    q2[0] -= 3.0
+    prof = trapezoid(3.0, 1.05, 1.4)
+    mid = arm.start(JointPath.joint_line(HOME, q2), prof)
+    clk.t += 4.0  # 2 s of trajectory time at half speed: cruising
+    v_ctrl = -arm.sample().qd[0]
+    assert v_ctrl == pytest.approx(0.5 * 1.05)
+    arm.stop(5.0)
+    clk.t += v_ctrl / 5.0 + 1e-9  # standstill after v / a of controller time
+    reason, _ = arm.wait(mid, 0.0)
+    assert reason == m.STOPPED
+    assert arm.sample().qd[0] == 0.0
