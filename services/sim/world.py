@@ -1153,6 +1153,19 @@ class World:
         return JudgeStatus(bool(grasp), bool(place), float(tr.max_lift), in_hand, bool(in_place),
                            reason)
 
+    def settle(self, max_time: float = 3.0, speed: float = 0.05) -> float:
+        """Step (commands held) until every object's centre of mass moves slower than
+        ``speed`` m/s, at most ``max_time`` s; returns the simulated time spent."""
+        self._require()
+        t0 = self.data.time
+        bodies = list(self._obj_body.values())
+        while self.data.time - t0 < max_time:
+            self._advance(5 * _TRACK_EVERY)
+            v = max(float(np.linalg.norm(self.data.cvel[b][3:])) for b in bodies)
+            if v < speed:
+                break
+        return float(self.data.time - t0)
+
     def step(self, duration: float) -> float:
         self._require()
         if not math.isfinite(duration) or duration <= 0 or duration > 60:
