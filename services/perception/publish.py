@@ -106,9 +106,11 @@ class ZenohCloudPublisher:
             self.queryable = session.declare_queryable(
                 key_pattern(cell, "perception", "cloud", "*"), self._on_query)
         self.published = 0
-        # With shared memory on, payloads are written straight into a zenoh ShmProvider
-        # buffer (benchmarks/zenoh.py: the fastest path between processes on one host;
-        # zenoh copies it for remote subscribers).
+        # Optionally payloads are written straight into a zenoh ShmProvider buffer. Off by
+        # default: for ~36 KB clouds a plain put with shared memory enabled in the session
+        # (zenoh copies > 3 KiB payloads into its own pool) measured faster
+        # (benchmarks/zenoh.py: 2.4x vs 1.5x raw TCP); the provider pays off for
+        # multi-MB payloads.
         self._shm: Any = None
         if shared_memory:
             try:

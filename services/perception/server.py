@@ -117,8 +117,7 @@ def build(ctx: ServiceContext) -> Bundle:
     if opts.publish and ctx.cell.zenoh.enabled:
         from services.perception.publish import ZenohCloudPublisher
 
-        pub = ZenohCloudPublisher(ctx.zenoh(), ctx.cell.name, opts.ros2_key, engine.get,
-                                  shared_memory=ctx.cell.zenoh.shared_memory)
+        pub = ZenohCloudPublisher(ctx.zenoh(), ctx.cell.name, opts.ros2_key, engine.get)
         engine.publishers.append(pub)
         on_stop.append(pub.close)
         if opts.publish_frame_cloud:

@@ -80,3 +80,35 @@ def test_frame_cloud_stream() -> None:
             sub.undeclare()
     finally:
         s.close()
+
+
+def test_shm_provider_publishing_path() -> None:
+    """The optional ShmProvider path delivers the same bytes."""
+    from eyegrasp.v1 import perception_pb2 as pb
+    from eyegrasp.zenoh_session import key, open_session, wait_for_matching
+    from services.perception.core import ObjectCloudResult
+    from services.perception.detectors.base import Detection
+    from services.perception.publish import ZenohCloudPublisher
+
+    cell = cell_config()
+    got: list[bytes] = []
+    done = threading.Event()
+    with open_session(cell.zenoh, "perception") as a, open_session(cell.zenoh, "orchestrator") as b:
+        pub = ZenohCloudPublisher(a, cell.name, shared_memory=True)
+        assert pub._shm is not None  # the provider path, not the bytes fallback
+
+        def on_sample(sample) -> None:  # type: ignore[no-untyped-def]
+            got.append(sample.payload.to_bytes())
+            done.set()
+
+        sub = b.declare_subscriber(key(cell.name, "perception", "cloud", "latest"), on_sample)
+        assert wait_for_matching(pub.latest, 10.0)
+        xyz = np.random.default_rng(0).normal(size=(3000, 3)).astype(np.float32)
+        obj = ObjectCloudResult("t-0-0", Detection((0, 0, 1, 1), "ball", 1.0, "ball", "x"), xyz,
+                                xyz.mean(0), 3000, None, 0.0, 0)
+        pub([obj])
+        assert done.wait(10.0)
+        msg = pb.ObjectCloud.FromString(got[0])
+        assert msg.cloud_id == "t-0-0" and msg.cloud.xyz == xyz.tobytes()
+        sub.undeclare()
+        pub.close()
