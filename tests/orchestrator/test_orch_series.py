@@ -109,3 +109,27 @@ def test_trial_spec_rejects_bad_values(bad: dict) -> None:
     kw = {"index": 0, "seed": 0, "object": "ball", "hand": "two_finger", **bad}
     with pytest.raises(ValueError):
         TrialSpec(**kw)
+
+
+def test_registry_models_lists_entries_whose_checkpoint_exists(tmp_path: Path) -> None:
+    import dataclasses
+    import json
+
+    from eyegrasp.config import load_config
+    from orchestrator.series import registry_models
+
+    (tmp_path / "cnn_ball.pt").write_bytes(b"x")
+    reg = {"format": "eyegrasp-model-registry", "version": 1, "models": [
+        {"kind": "cnn", "object_class": "ball", "hand": "five_finger", "output": "joints",
+         "checkpoint": "cnn_ball.pt", "sha256": "0", "val_loss": 0.1},
+        {"kind": "obb", "object_class": "bowl", "hand": "two_finger", "output": "joints",
+         "checkpoint": "missing.pt", "sha256": "0", "val_loss": 0.1}]}
+    (tmp_path / "registry.json").write_text(json.dumps(reg))
+    cfg = load_config("configs/sim_cell.toml")
+    pred = dataclasses.replace(cfg.services["predictor"],
+                               options={"registry": str(tmp_path / "registry.json")})
+    cfg = dataclasses.replace(cfg, services={**cfg.services, "predictor": pred})
+    assert registry_models(cfg) == {("cnn", "ball", "five_finger")}
+    pred = dataclasses.replace(pred, options={"registry": str(tmp_path / "none.json")})
+    assert registry_models(dataclasses.replace(cfg, services={**cfg.services,
+                                                              "predictor": pred})) is None
