@@ -61,15 +61,30 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--skip-train", action="store_true")
 
 
-def _models() -> dict[str, tuple[str, dict[str, Any]]]:
-    from services.predictor.training import SHIPPED_NET
+def _models() -> dict[str, tuple[str, dict[str, Any], int]]:
+    """name -> (kind, network overrides, net_points). ``min_pnet`` is what we ship
+    (SHIPPED_NET widths, SHIPPED_NET_POINTS points); ``min_pnet@3000`` the same widths
+    on all 3000 points (the (a) target row); ``min_pnet_paper`` PointNet widths."""
+    from services.predictor.training import SHIPPED_NET, SHIPPED_NET_POINTS
 
+    shipped = dict(SHIPPED_NET["min_pnet"])
     return {
-        "cnn": ("cnn", {}),
-        "min_pnet": ("min_pnet", dict(SHIPPED_NET["min_pnet"])),
-        "min_pnet_paper": ("min_pnet", {}),
-        "obb": ("obb", {}),
+        "cnn": ("cnn", {}, 0),
+        "min_pnet": ("min_pnet", shipped, SHIPPED_NET_POINTS),
+        "min_pnet@3000": ("min_pnet", shipped, 0),
+        "min_pnet_paper": ("min_pnet", {}, 0),
+        "obb": ("obb", {}, 0),
     }
+
+
+#: (class, hand) each benchmark model is registered under (one model per pair).
+_SLOTS = {
+    "cnn": ("bottle", "two_finger"),
+    "min_pnet": ("ball", "two_finger"),
+    "min_pnet@3000": ("ball", "five_finger"),
+    "min_pnet_paper": ("bowl", "two_finger"),
+    "obb": ("other", "two_finger"),
+}
 
 
 def _best_and_median(fn, n: int, warmup: int = 3) -> tuple[float, float, np.ndarray]:  # type: ignore[no-untyped-def]
@@ -126,7 +141,7 @@ def _clouds(n: int, seed: int = 0) -> np.ndarray:
     return np.stack([synthetic_sample(rng, cls[i % 3], "two_finger").cloud for i in range(n)])
 
 
-def _payload(kind: str, net_over: dict[str, Any], seed: int = 0) -> dict[str, Any]:
+def _payload(kind: str, net_over: dict[str, Any], net_points: int = 0, seed: int = 0) -> dict[str, Any]:
     import torch
 
     from services.predictor.checkpoint import InputNorm, make_payload
@@ -153,6 +168,7 @@ def _payload(kind: str, net_over: dict[str, Any], seed: int = 0) -> dict[str, An
         dataset_hash="benchmark",
         metrics={},
         train_config={},
+        net_points=net_points,
     )
 
 
@@ -165,8 +181,8 @@ def forward_rows(reps: int, threads: int) -> list[dict[str, Any]]:
 
     clouds = _clouds(1)
     rows = []
-    for name, (kind, over) in _models().items():
-        m = loaded_from_payload(_payload(kind, over))
+    for name, (kind, over, npts) in _models().items():
+        m = loaded_from_payload(_payload(kind, over, npts))
         x = m.network_input(clouds)
         fl = count_flops(m.net, x).gemm_flops
         with torch.inference_mode():
@@ -202,10 +218,9 @@ def _start_service(tmp: Path, threads: int) -> tuple[subprocess.Popen, str]:
     from services.predictor.checkpoint import save_checkpoint
 
     reg = tmp / "registry.json"
-    classes = {"cnn": "bottle", "min_pnet": "ball", "min_pnet_paper": "bowl", "obb": "other"}
-    for name, (kind, over) in _models().items():
-        p = _payload(kind, over)
-        p["object_class"] = classes[name]  # one model per class: select by class
+    for name, (kind, over, npts) in _models().items():
+        p = _payload(kind, over, npts)
+        p["object_class"], p["hand"] = _SLOTS[name]  # one model per (class, hand)
         ck = tmp / f"{name}.pt"
         registry.register(reg, ck, p, save_checkpoint(ck, p))
     text = (ROOT / "configs" / "fake_cell.toml").read_text()
@@ -249,16 +264,12 @@ def grpc_rows(reps: int, threads: int) -> list[dict[str, Any]]:
 
     from benchmarks.common import stats_ms, time_calls
     from eyegrasp.convert import cloud_to_proto
-    from eyegrasp.v1 import common_pb2, predictor_pb2, predictor_pb2_grpc
+    from eyegrasp.v1 import predictor_pb2, predictor_pb2_grpc
 
     rows: list[dict[str, Any]] = []
     clouds = _clouds(32, seed=1)
-    cls = {
-        "cnn": common_pb2.OBJECT_CLASS_BOTTLE,
-        "min_pnet": common_pb2.OBJECT_CLASS_BALL,
-        "min_pnet_paper": common_pb2.OBJECT_CLASS_BOWL,
-        "obb": common_pb2.OBJECT_CLASS_OTHER,
-    }
+    from eyegrasp.hands import hand_kind
+    from services.predictor.server import CLASS_KINDS
     with tempfile.TemporaryDirectory() as d:
         proc, addr = _start_service(Path(d), threads)
         try:
@@ -270,8 +281,8 @@ def grpc_rows(reps: int, threads: int) -> list[dict[str, Any]]:
                 reqs = [
                     predictor_pb2.PredictRequest(
                         cloud=cloud_to_proto(c, "base"),
-                        object_class=cls[name],
-                        hand=common_pb2.GRIPPER_KIND_TWO_FINGER,
+                        object_class=CLASS_KINDS[_SLOTS[name][0]],
+                        hand=hand_kind(_SLOTS[name][1]),
                     )
                     for c in clouds
                 ]
@@ -321,16 +332,22 @@ def train_rows(threads: int, quick: bool) -> list[dict[str, Any]]:
     import torch
     from torch import nn
 
-    from services.predictor.networks import build_network, count_flops, make_config, obb_features_batch
+    from services.predictor.networks import (
+        build_network,
+        count_flops,
+        make_config,
+        obb_features_batch,
+        subsample_points,
+    )
 
     rows = []
     clouds = torch.from_numpy(((_clouds(32, seed=2) - [-0.45, -0.05, 0.05]) / 0.05).astype(np.float32))
     y = torch.randn(32, 6) * 0.05
-    for name, (kind, over) in _models().items():
+    for name, (kind, over, npts) in _models().items():
         if name == "min_pnet_paper" and quick:
             continue
         net = build_network(kind, make_config(kind, **over)).train()
-        x = clouds
+        x = torch.from_numpy(subsample_points(clouds.numpy(), npts))
         if kind == "obb":
             x = torch.from_numpy(obb_features_batch(clouds.numpy()).astype(np.float32))
         fl_fwd = count_flops(net, x).gemm_flops  # for 32 samples
@@ -380,21 +397,15 @@ def train_rows(threads: int, quick: bool) -> list[dict[str, Any]]:
 
 
 # --- width / accuracy / latency trade-off ---------------------------------------------------
-TRADEOFF_WIDTHS = {
-    "(16,32,64) tnet (8,16,32)": {
-        "widths": [16, 32, 64],
-        "tnet_widths": [8, 16, 32],
-        "tnet_mlp": [32, 16],
-        "mlp": [64, 32],
-    },
-    "(32,64,128) tnet (16,32,64)": {
-        "widths": [32, 64, 128],
-        "tnet_widths": [16, 32, 64],
-        "tnet_mlp": [64, 32],
-        "mlp": [128, 64],
-    },
-    "shipped (64,128,256) tnet (32,64,128)": None,  # = SHIPPED_NET
-    "paper (64,128,1024) tnet (64,128,1024)": {},
+_W16 = {"widths": [16, 32, 64], "tnet_widths": [8, 16, 32], "tnet_mlp": [32, 16], "mlp": [64, 32]}
+_W32 = {"widths": [32, 64, 128], "tnet_widths": [16, 32, 64], "tnet_mlp": [64, 32], "mlp": [128, 64]}
+#: label -> (network overrides (None = SHIPPED_NET), net_points (None = --tradeoff-net-points))
+TRADEOFF_WIDTHS: dict[str, tuple[dict[str, Any] | None, int | None]] = {
+    "(16,32,64) tnet (8,16,32)": (_W16, None),
+    "(32,64,128) tnet (16,32,64)": (_W32, None),
+    "shipped (64,128,256) tnet (32,64,128)": (None, None),
+    "shipped widths, all 3000 points": (None, 0),
+    "paper (64,128,1024) tnet (64,128,1024)": ({}, None),
 }
 
 
@@ -411,8 +422,9 @@ def tradeoff_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
         write_synthetic(Path(d) / "ds", {("ball", "two_finger"): args.tradeoff_samples}, seed=11)
         ds = load_dataset(Path(d) / "ds")
         clouds = ds.cloud[:1]
-        for label, over in TRADEOFF_WIDTHS.items():
+        for label, (over, pts) in TRADEOFF_WIDTHS.items():
             net = dict(SHIPPED_NET["min_pnet"]) if over is None else over
+            npts = args.tradeoff_net_points if pts is None else pts
             t0 = time.perf_counter()
             res = train(
                 ds,
@@ -425,7 +437,8 @@ def tradeoff_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
                     net=net,
                     progress=False,
                     lr=3e-3,
-                    net_points=args.tradeoff_net_points,
+                    net_points=npts,
+                    norm="data",
                 ),
             )
             wall = time.perf_counter() - t0
@@ -445,7 +458,7 @@ def tradeoff_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
                     "test_joint_mae_deg": float(np.mean(deg)),
                     "test_tcp_mm": t["tcp_mm_mean"],
                     "predict_p50_ms": med * 1e3,
-                    "net_points": args.tradeoff_net_points,
+                    "net_points": npts,
                     "predict_p50_ms_3000pts": med_full * 1e3,
                     "train_s": wall,
                     "ms_per_epoch": res.metrics["ms_per_epoch"],

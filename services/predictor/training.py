@@ -90,9 +90,11 @@ class TrainConfig:
     #: Points the network sees per cloud (0 = all N): a deterministic, order-independent
     #: subset (networks.subsample_points), the same at training and inference time.
     net_points: int = 0
-    #: Output standardisation: "arm" (Table 2: the arm's working range, the paper's
-    #: choice) or "data" (ranges fitted to the training labels, Standardizer.from_data).
-    norm: str = "arm"
+    #: Output standardisation: "data" (ranges fitted to the training labels and clipped
+    #: to the arm's, Standardizer.from_data) or "arm" (Table 2: the arm's working range,
+    #: the paper's choice). On 100 synthetic samples, 25 epochs: data 0.92 deg / 24 mm,
+    #: arm 3.76 deg / 53 mm test error (docs/predictor.md).
+    norm: str = "data"
 
     def validate(self) -> None:
         if self.kind not in MODEL_KINDS:
@@ -395,6 +397,11 @@ SHIPPED_NET: dict[str, dict[str, Any]] = {
 }
 
 
+#: Points the shipped CNN / Min-PNet see per cloud (``--net-points`` default): the
+#: trade-off table in docs/predictor.md; 0 would be all 3000.
+SHIPPED_NET_POINTS = 1024
+
+
 def net_overrides(kind: str, given: dict[str, Any]) -> dict[str, Any]:
     """--net is either one override dict or a mapping kind -> overrides."""
     if given and set(given) <= set(MODEL_KINDS):
@@ -439,8 +446,8 @@ def train_cli(argv: Sequence[str] | None = None) -> int:
     p.add_argument(
         "--net-points",
         type=int,
-        default=0,
-        help="points the CNN / Min-PNet see per cloud (0 = all; 1024 trains ~3x faster)",
+        default=SHIPPED_NET_POINTS,
+        help=f"points the CNN / Min-PNet see per cloud (default {SHIPPED_NET_POINTS}; 0 = all)",
     )
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
