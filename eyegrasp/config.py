@@ -66,6 +66,11 @@ class GrpcConfig:
     allow_plaintext_remote: bool = False
     max_message_mb: int = 16
     max_workers: int = 16
+    # HTTP/2 keepalive: the server pings an idle-looking client every keepalive_s and
+    # drops the connection when no ack arrives within keepalive_timeout_s, which
+    # cancels its calls (a network partition mid-MoveJ stops the arm).
+    keepalive_s: float = 2.0
+    keepalive_timeout_s: float = 2.0
 
 
 @dataclass(frozen=True)

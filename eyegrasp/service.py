@@ -219,8 +219,21 @@ def _server_credentials(tls: TLSConfig) -> grpc.ServerCredentials:
 
 
 def _message_options(grpc_cfg: GrpcConfig) -> list[tuple[str, int]]:
+    """Message limits and HTTP/2 keepalive, for servers and channels alike."""
     limit = grpc_cfg.max_message_mb * 1024 * 1024
-    return [("grpc.max_receive_message_length", limit), ("grpc.max_send_message_length", limit)]
+    return [
+        ("grpc.max_receive_message_length", limit),
+        ("grpc.max_send_message_length", limit),
+        ("grpc.keepalive_time_ms", int(grpc_cfg.keepalive_s * 1000)),
+        ("grpc.keepalive_timeout_ms", int(grpc_cfg.keepalive_timeout_s * 1000)),
+        # grpc core >= 1.5x waits grpc.http2.ping_timeout_ms (default 60 s) for the ack.
+        ("grpc.http2.ping_timeout_ms", int(grpc_cfg.keepalive_timeout_s * 1000)),
+        ("grpc.keepalive_permit_without_calls", 1),
+        ("grpc.http2.max_pings_without_data", 0),
+        # Accept the peer's pings at our own keepalive rate (else GOAWAY too_many_pings).
+        ("grpc.http2.min_ping_interval_without_data_ms", int(grpc_cfg.keepalive_s * 1000) // 2),
+        ("grpc.http2.min_time_between_pings_ms", int(grpc_cfg.keepalive_s * 1000) // 2),
+    ]
 
 
 def create_server(

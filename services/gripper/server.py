@@ -31,6 +31,8 @@ from services.gripper.protoconv import state_to_proto
 log = logging.getLogger("eyegrasp.gripper")
 
 MAX_STREAM_RATE_HZ = 1000.0
+#: Slowest state stream accepted (a longer period would overflow the wait timeout).
+MIN_STREAM_RATE_HZ = 0.1
 
 
 class HealthMonitor:
@@ -137,8 +139,8 @@ class GripperServicer(gripper_pb2_grpc.GripperServiceServicer):
     def StreamState(self, request: gripper_pb2.StreamGripperStateRequest,
                     context: grpc.ServicerContext) -> Iterator[gripper_pb2.GripperState]:
         rate = request.rate_hz or self.options.stream_rate_hz
-        if not (math.isfinite(rate) and 0 < rate <= MAX_STREAM_RATE_HZ):
-            raise InvalidArgument(f"rate_hz must be in (0, {MAX_STREAM_RATE_HZ:g}] "
+        if not (math.isfinite(rate) and MIN_STREAM_RATE_HZ <= rate <= MAX_STREAM_RATE_HZ):
+            raise InvalidArgument(f"rate_hz must be in [{MIN_STREAM_RATE_HZ:g}, {MAX_STREAM_RATE_HZ:g}] "
                                   f"(0 = {self.options.stream_rate_hz:g}), got {request.rate_hz}")
         period = 1.0 / rate
         done = threading.Event()

@@ -236,3 +236,48 @@ def test_reflection_serves_a_generic_client_without_our_code(server) -> None:  #
         "grpc.reflection.v1alpha.ServerReflection",
     }
     assert reply == "d1"
+
+
+HANGING_CLIENT = textwrap.dedent(
+    """
+    import sys, grpc
+    sys.path.insert(0, sys.argv[2])
+    from eyegrasp.service import channel
+    from eyegrasp.v1 import controller_pb2, controller_pb2_grpc
+    stub = controller_pb2_grpc.ControllerServiceStub(channel(sys.argv[1]))
+    print("calling", flush=True)
+    stub.Simulate(controller_pb2.SimulateRequest(), timeout=120)
+    """
+)
+
+
+def test_keepalive_cancels_the_call_of_a_frozen_client() -> None:
+    """A client that stops answering (SIGSTOP: the TCP connection stays open, as in a
+    network partition) loses its call once keepalive pings go unanswered, so a
+    long-running call (a MoveJ) is cancelled and its handler can stop the hardware."""
+    import os
+    import signal
+    import threading
+
+    started, cancelled = threading.Event(), threading.Event()
+
+    class Slow(controller_pb2_grpc.ControllerServiceServicer):
+        def Simulate(self, request, context):  # type: ignore[no-untyped-def]
+            context.add_callback(cancelled.set)
+            started.set()
+            cancelled.wait(60)
+            return controller_pb2.SimulateResponse()
+
+    b = Bundle([(controller_pb2_grpc.add_ControllerServiceServicer_to_server, Slow())], [CONTROLLER])
+    cfg = GrpcConfig(keepalive_s=0.5, keepalive_timeout_s=0.5)
+    srv, port, _ = create_server("127.0.0.1:0", b, grpc_config=cfg)
+    client = subprocess.Popen([sys.executable, "-c", HANGING_CLIENT, f"127.0.0.1:{port}",
+                               str(Path(__file__).resolve().parents[2])], stdout=subprocess.PIPE, text=True)
+    try:
+        assert started.wait(30), "the client's call never arrived"
+        os.kill(client.pid, signal.SIGSTOP)
+        assert cancelled.wait(20), "the server never noticed the frozen client"
+    finally:
+        os.kill(client.pid, signal.SIGKILL)
+        client.wait()
+        srv.stop(0)

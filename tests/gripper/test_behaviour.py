@@ -179,8 +179,9 @@ def test_state_stream(served: Served) -> None:
     assert all(m.backend == served.rig.backend.name for m in msgs)
 
 
-def test_stream_rejects_bad_rate(served: Served) -> None:
-    stream = served.stub.StreamState(gripper_pb2.StreamGripperStateRequest(rate_hz=-1), timeout=T)
+@pytest.mark.parametrize("rate", [-1.0, 1e-321, 0.01, 1e4])
+def test_stream_rejects_bad_rate(served: Served, rate: float) -> None:
+    stream = served.stub.StreamState(gripper_pb2.StreamGripperStateRequest(rate_hz=rate), timeout=T)
     assert _code(next, stream) == grpc.StatusCode.INVALID_ARGUMENT
 
 
