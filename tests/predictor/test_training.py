@@ -104,6 +104,7 @@ def test_tiny_dataset_overfits(tiny_dataset, kind):
         lr=1e-2,
         net={**TINY_NET[kind], "dropout": 0.0},
         progress=False,
+        norm="arm",  # the loss in Table 2 units, as the paper's Table 3
     )
     res = train(ds, cfg)
     h = res.history["loss"]
@@ -191,7 +192,9 @@ def test_checkpoint_round_trip_gives_identical_outputs(tiny_dataset, tmp_path):
     payload, _ = read_checkpoint(path)
     assert payload["dataset_hash"] == res.payload["dataset_hash"]
     assert payload["code_version"] and payload["net_config"]["widths"] == [16, 32, 64]
-    assert payload["output_range"]["hi"][2] == pytest.approx(np.pi)
+    # default --norm data: ranges fitted to the labels, inside the arm's (Table 2)
+    lo, hi = np.array(payload["output_range"]["lo"]), np.array(payload["output_range"]["hi"])
+    assert np.all(lo >= JOINT_RANGE[0]) and np.all(hi <= JOINT_RANGE[1]) and hi[2] < np.pi
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.pt"]  # no temp files
 
 
