@@ -55,7 +55,7 @@ class OrchestratorOptions:
     judge_timeout: float = 10.0
     # sim cells: simulated seconds to let the arm settle after each motion through the
     # arm service (SimService.Step); 0 = off
-    sim_settle_s: float = 0.1
+    sim_settle_s: float = 0.25
     # after a fault: how long to wait for the services to be SERVING again, s
     recover_timeout: float = 120.0
     # cell poses of cells without a simulator (the sim's SceneInfo gives its own), rad
