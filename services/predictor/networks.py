@@ -6,9 +6,10 @@ from one object cloud, and are trained with the MSE of eq. (20).
 Layout. Point features are kept as ``(B, N, C)`` tensors and every shared per-point
 layer is an ``nn.Linear`` applied to the ``(B*N, C)`` view: a 1x1 1D convolution
 (PointNet's shared MLP; the paper's "1D conv") is exactly that GEMM, and a GEMM on a
-row-major ``(B*N, C) @ (C, C')`` layout is what the CPU BLAS runs fastest. A 1D
-convolution with kernel size ``ks`` over the point index (the CNN) is the same GEMM
-on the ``ks``-unfolded rows. Batch norm is optional (``point_bn`` / ``head_bn``) and
+row-major ``(B*N, C) @ (C, C')`` layout is what the CPU BLAS runs fastest. The CNN's
+1D convolutions with kernel ``ks`` over the point index run as ``nn.Conv1d`` on the
+``(B, C, N)`` layout (oneDNN direct convolution: 4x faster here than the same GEMM on
+``ks``-unfolded rows, whose input copy cost more than the multiply). Batch norm is optional (``point_bn`` / ``head_bn``) and
 off by default: over the ``B*N`` rows of a point layer it costs three extra passes
 over the largest activations, which on this memory-bound 2-core CPU took more time
 than the GEMMs themselves (measured: 13 vs 35 GFLOP/s per training step with and
@@ -76,20 +77,23 @@ class _PointMax(torch.autograd.Function):
     zeroed by the ReLU backward anyway)."""
 
     @staticmethod
-    def forward(ctx, x: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
-        out = x.amax(dim=1)
+    def forward(ctx, x: torch.Tensor, dim: int) -> torch.Tensor:  # type: ignore[override]
+        out = x.amax(dim=dim)
         ctx.save_for_backward(x, out)
+        ctx.dim = dim
         return out
 
     @staticmethod
-    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+    def backward(ctx, grad: torch.Tensor):  # type: ignore[override]
         x, out = ctx.saved_tensors
-        return torch.where(x == out.unsqueeze(1), grad.unsqueeze(1), 0.0)
+        d = ctx.dim
+        return torch.where(x == out.unsqueeze(d), grad.unsqueeze(d), 0.0), None
 
 
-def point_max(x: torch.Tensor) -> torch.Tensor:
-    """Symmetric pooling over points: ``(B, N, C) -> (B, C)``."""
-    return _PointMax.apply(x)
+def point_max(x: torch.Tensor, dim: int = 1) -> torch.Tensor:
+    """Symmetric pooling over points: ``(B, N, C) -> (B, C)`` (``dim=1``), or over the
+    last axis of a ``(B, C, N)`` tensor (``dim=-1``)."""
+    return _PointMax.apply(x, dim)
 
 
 class _LinearReluMax(torch.autograd.Function):
@@ -148,6 +152,22 @@ class PointLinear(nn.Module):
         B, N, C = x.shape
         y = self.linear(x.reshape(B * N, C))
         return self.act(self.bn(y)).reshape(B, N, -1)
+
+
+class ConvLayer(nn.Module):
+    """1D convolution over the point axis of ``(B, C, N)`` (+ batch norm + activation).
+
+    ``nn.Conv1d`` (oneDNN direct convolution) was 4x faster than an im2col GEMM on
+    the ``(B, N, C)`` layout here: the unfolded input copy cost more than the GEMM."""
+
+    def __init__(self, cin: int, cout: int, k: int, act: str, bn: bool) -> None:
+        super().__init__()
+        self.conv = nn.Conv1d(cin, cout, k, padding=k // 2)
+        self.bn: nn.Module = nn.BatchNorm1d(cout) if bn else nn.Identity()
+        self.act = Act(act)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.act(self.bn(self.conv(x)))
 
 
 class DenseBlock(nn.Module):
@@ -247,10 +267,9 @@ class CNN(nn.Module):
         convs = []
         cin = 3
         for f, k in zip(cfg.filters, cfg.kernel_sizes, strict=True):
-            convs.append(PointLinear(cin * k, f, cfg.activation, cfg.point_bn))
+            convs.append(ConvLayer(cin, f, k, cfg.activation, cfg.point_bn))
             cin = f
-        self.convs = nn.ModuleList(convs)
-        self.kernel_sizes = tuple(cfg.kernel_sizes)
+        self.convs = nn.Sequential(*convs)
         self.pool_bins = cfg.pool_bins
         self.mlp, c = _mlp(cin * cfg.pool_bins, cfg.mlp, "relu", cfg.head_bn)
         self.dropout = nn.Dropout(cfg.dropout)
@@ -261,14 +280,10 @@ class CNN(nn.Module):
         if self.cfg.sort_by_height:
             order = torch.argsort(x[:, :, 2], dim=1)
             x = torch.gather(x, 1, order.unsqueeze(-1).expand(B, N, 3))
-        for conv, k in zip(self.convs, self.kernel_sizes, strict=True):
-            p = k // 2
-            xp = nn.functional.pad(x, (0, 0, p, p))  # pad the point axis
-            # (B, N, C, k) -> (B, N, C*k): the k neighbours of every point, one GEMM row
-            x = conv(xp.unfold(1, k, 1).reshape(B, N, -1))
-        # max over each of pool_bins consecutive slices of the (sorted) points, like
-        # AdaptiveMaxPool1d but on the (B, N, C) layout with the fast point_max
-        x = torch.cat([point_max(c) for c in torch.tensor_split(x, self.pool_bins, dim=1)], dim=1)
+        h = self.convs(x.transpose(1, 2).contiguous())  # (B, C, N)
+        # max over each of pool_bins consecutive slices of the (sorted) points
+        parts = torch.tensor_split(h, self.pool_bins, dim=2)
+        x = torch.cat([point_max(c, -1) for c in parts], dim=1)  # (B, C*bins)
         return self.head(self.dropout(self.mlp(x)))
 
 
@@ -403,10 +418,10 @@ def subsample_points(clouds: np.ndarray, k: int) -> np.ndarray:
 
 
 # --- inference helpers --------------------------------------------------------------------
-def _fold(linear: nn.Linear, bn: nn.BatchNorm1d) -> None:
+def _fold(linear: nn.Linear | nn.Conv1d, bn: nn.BatchNorm1d) -> None:
     scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
     with torch.no_grad():
-        linear.weight.mul_(scale[:, None])
+        linear.weight.mul_(scale.reshape(-1, *([1] * (linear.weight.dim() - 1))))
         linear.bias.copy_((linear.bias - bn.running_mean) * scale + bn.bias)
 
 
@@ -415,6 +430,9 @@ def fuse_batchnorm(model: nn.Module) -> nn.Module:
     layer: ``W' = diag(g / sqrt(v + eps)) W``, ``b' = (b - m) g / sqrt(v + eps) + beta``."""
     fused = copy.deepcopy(model).eval()
     for m in fused.modules():
+        if isinstance(m, ConvLayer) and isinstance(m.bn, nn.BatchNorm1d):
+            _fold(m.conv, m.bn)
+            m.bn = nn.Identity()
         if isinstance(m, PointLinear | DenseBlock) and isinstance(m.bn, nn.BatchNorm1d):
             _fold(m.linear, m.bn)
             m.bn = nn.Identity()
