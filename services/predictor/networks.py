@@ -400,6 +400,14 @@ def obb_features_batch(clouds: np.ndarray) -> np.ndarray:
     return np.stack([obb_features(c) for c in clouds]) if len(clouds) else np.zeros((0, 12))
 
 
+def _sortable_u32(v: np.ndarray) -> np.ndarray:
+    """float32 values -> uint64 holding 32-bit keys in the same order (exact, -0 < +0):
+    negative floats map to ``0xFFFFFFFF - bits``, others to ``bits + 0x80000000``."""
+    u = np.ascontiguousarray(v, dtype=np.float32).view(np.uint32).astype(np.uint64)
+    neg = u >= np.uint64(0x80000000)
+    return np.where(neg, np.uint64(0xFFFFFFFF) - u, u + np.uint64(0x80000000))
+
+
 def subsample_points(clouds: np.ndarray, k: int) -> np.ndarray:
     """A deterministic, order-independent subset of ``k`` points of each ``(B, N, 3)``
     cloud: points sorted by (z, x, y), then ``k`` evenly spaced ranks. The same cloud
@@ -412,7 +420,10 @@ def subsample_points(clouds: np.ndarray, k: int) -> np.ndarray:
     ranks = np.linspace(0, n - 1, k).round().astype(np.int64)
     out = np.empty((c.shape[0], k, 3), dtype=c.dtype)
     for i, ci in enumerate(c):
-        order = np.lexsort((ci[:, 1], ci[:, 0], ci[:, 2]))
+        key = (_sortable_u32(ci[:, 2]) << np.uint64(32)) | _sortable_u32(ci[:, 0])
+        order = np.argsort(key)
+        if np.any(np.diff(key[order]) == 0):  # exact (z, x) ties: break them by y too
+            order = np.lexsort((ci[:, 1], ci[:, 0], ci[:, 2]))
         out[i] = ci[order[ranks]]
     return out
 

@@ -203,3 +203,26 @@ def test_sparse_max_backward_equals_dense_autograd(monkeypatch):
     dense = grads()
     for k in dense:
         torch.testing.assert_close(sparse[k], dense[k], atol=1e-6, rtol=1e-5)
+
+
+def test_subsample_is_order_independent_with_exact_height_ties():
+    from services.predictor.networks import subsample_points
+
+    rng = np.random.default_rng(3)
+    c = rng.normal(size=(1, 300, 3)).astype(np.float32)
+    c[0, :, 2] = np.round(c[0, :, 2], 1)  # many exact z ties (quantised depth)
+    a = subsample_points(c, 100)
+    for _ in range(5):
+        b = subsample_points(c[:, rng.permutation(300)], 100)
+        np.testing.assert_array_equal(a, b)
+
+
+def test_sortable_float_keys_keep_the_order():
+    from services.predictor.networks import _sortable_u32
+
+    v = np.array([-np.inf, -3.5, -1e-30, -0.0, 0.0, 1e-30, 2.0, 7.25, np.inf], np.float32)
+    k = _sortable_u32(v)
+    assert np.all(np.diff(k.astype(np.float64)) >= 0) and np.all(np.diff(k[[0, 1, 2, 5, 6, 7, 8]]) > 0)
+    rng = np.random.default_rng(0)
+    w = rng.normal(size=1000).astype(np.float32)
+    np.testing.assert_array_equal(np.sort(w), w[np.argsort(_sortable_u32(w), kind="stable")])
