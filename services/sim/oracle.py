@@ -184,11 +184,13 @@ def _candidates(world, name: str, hand: str) -> tuple[str, list[tuple[np.ndarray
 
 
 def _ik_chain(Ts: list[np.ndarray], q_ref: np.ndarray, T_ft: np.ndarray) -> list[np.ndarray] | None:
+    from .world import ik_closest_fast  # same answer as kinematics.ik_closest (tested), 40x faster
+
     out = []
     q = q_ref
     for T in Ts:
         try:
-            q = kin.ik_closest(T, q, T_ft)
+            q = ik_closest_fast(T, q, T_ft)
         except InvalidArgument:
             return None
         out.append(q)

@@ -58,7 +58,7 @@ __all__ = [
 
 DT = 0.002
 LIFT_SUCCESS = 0.10  # m, paper / VGN: lifted 10 cm
-_TRACK_EVERY = 10  # physics steps between success-tracking samples (20 ms)
+_TRACK_EVERY = 20  # physics steps between success-tracking / warning checks (40 ms)
 _DROP_TIME = 0.15  # s out of hand contact (outside the place area) = dropped
 
 
@@ -309,7 +309,18 @@ def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     return T
 
 
+_CELL_POSES: dict[tuple[str, bytes], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
 def cell_poses(hand: str, T_flange_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cached :func:`_cell_poses` (they depend on the hand and the camera mount only)."""
+    key = (hand, np.asarray(T_flange_camera, dtype=float).tobytes())
+    if key not in _CELL_POSES:
+        _CELL_POSES[key] = _cell_poses(hand, T_flange_camera)
+    return tuple(q.copy() for q in _CELL_POSES[key])  # type: ignore[return-value]
+
+
+def _cell_poses(hand: str, T_flange_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Joint angles of the cell poses: home, observe and place.
 
     observe: the wrist camera 0.55 m from the workspace centre, seen from the robot's
@@ -720,7 +731,7 @@ class World:
             return MotionStatus(st, False, float(self.data.time - t0), "stopped")
         self._q_hold = target.copy()
         # settle: up to 0.5 s until within tolerance and at rest
-        for _ in range(25):
+        for _ in range(13):
             st = self.arm_state()
             if np.abs(st.q - target).max() < tol and np.abs(st.qd).max() < 0.02:
                 break
