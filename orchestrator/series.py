@@ -120,7 +120,7 @@ def run_series(specs: Sequence[TrialSpec], cell: Any, options: TrialOptions, fol
                 chaos(spec.index)
             r = run_trial(spec, cell, options)
             folder.add(r)
-            report.results.append(r)
+            report.results.append(light(r))
             ok += r.grasp_success
             if on_trial is not None:
                 on_trial(r)
@@ -140,6 +140,14 @@ def run_series(specs: Sequence[TrialSpec], cell: Any, options: TrialOptions, fol
     finally:
         bar.close()
     return report
+
+
+def light(r: TrialResult) -> TrialResult:
+    """The result without its arrays (cloud 36 KB, picture ~1 MB) once they are on disk:
+    a series keeps every result for its summary, and a 500-trial soak grew the
+    orchestrator by 45 KB per trial while it kept them."""
+    r.cloud, r.snapshot, r.calls = None, None, []
+    return r
 
 
 def recover(supervisor: Supervisor, required: Sequence[str] | None, timeout: float) -> str:
@@ -426,7 +434,7 @@ def _run_pooled(command: str, title: str, cfg: CellConfig, opts: OrchestratorOpt
     try:
         for r in run_pool(specs, workers, spec, topts):
             folder.add(r)
-            report.results.append(r)
+            report.results.append(light(r))
             bar.update(1)
     except KeyboardInterrupt:
         bar.close()
