@@ -32,7 +32,7 @@ class LocalCell:
                  options: dict[str, dict[str, Any]] | None = None,
                  builds: dict[str, Any] | None = None, ready_timeout: float = 60.0,
                  direct_sim: bool = False, optional: set[str] | None = None,
-                 optional_timeout: float = 20.0) -> None:
+                 optional_timeout: float = 20.0, settle_s: float = 0.0) -> None:
         order = [n for stage in START_ORDER for n in stage]
         unknown = [n for n in names if n not in order]
         if unknown:
@@ -43,6 +43,7 @@ class LocalCell:
         self.builds = builds or {}
         self.ready_timeout = ready_timeout
         self.direct_sim = direct_sim
+        self.settle_s = settle_s
         self.optional = optional or set()
         self.optional_timeout = optional_timeout
         self.servers: dict[str, grpc.Server] = {}
@@ -73,7 +74,7 @@ class LocalCell:
                     log.warning("optional in-process %s is not SERVING after %g s: going on "
                                 "without it", name, limit)
             chans = {n: grpc.insecure_channel(a) for n, a in self.addresses.items()}
-            self.grpc_cell = GrpcCell(chans, direct_sim=self.direct_sim)
+            self.grpc_cell = GrpcCell(chans, direct_sim=self.direct_sim, settle_s=self.settle_s)
         except BaseException:
             self.stop()
             raise
