@@ -440,7 +440,7 @@ def train_cli(argv: Sequence[str] | None = None) -> int:
     p.add_argument(
         "--norm",
         choices=("arm", "data"),
-        default="arm",
+        default="data",
         help="output standardisation: Table 2 arm ranges or fitted to the labels",
     )
     p.add_argument(

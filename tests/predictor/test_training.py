@@ -341,3 +341,16 @@ def test_data_fitted_standardisation():
     np.testing.assert_allclose(s.inverse(z), y, atol=1e-12)
     with pytest.raises(InvalidArgument):
         Standardizer.from_data(np.zeros((0, 6)), "joints")
+
+
+def test_cli_defaults_match_the_shipped_choices(tiny_dataset, tmp_path):
+    from services.predictor.training import SHIPPED_NET_POINTS
+
+    rc = train_main(["--data", str(tiny_dataset), "--kind", "min_pnet", "--class", "ball",
+                     "--hand", "two_finger", "--epochs", "1", "--out", str(tmp_path),
+                     "--net", json.dumps(TINY_NET["min_pnet"]), "--no-progress", "--threads", "1"])
+    assert rc == 0
+    payload, _ = read_checkpoint(tmp_path / "min_pnet" / "min_pnet_ball_two_finger_joints.pt")
+    assert payload["train_config"]["norm"] == "data"
+    assert payload["train_config"]["batch_size"] == 32 and payload["train_config"]["lr"] == 1e-3
+    assert payload["net_points"] == SHIPPED_NET_POINTS
