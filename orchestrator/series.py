@@ -206,10 +206,11 @@ def markdown_table(rows: Sequence[dict[str, Any]], title: str) -> str:
 
 def paper_tables(rows: Sequence[dict[str, Any]]) -> str:
     """Tables in the form of the paper's Tables 4-6 (section 5.3)."""
-    seen = [r for r in rows if not r["unseen"]]
+    nets = [r for r in rows if r["model"] != "oracle"]
+    seen = [r for r in nets if not r["unseen"]]
     t4 = [r for r in seen if r["model"] in ("cnn", "default")]
     t5 = [r for r in seen if r["hand"] == "two_finger"]
-    t6 = [r for r in rows if r["unseen"] and r["hand"] == "two_finger"]
+    t6 = [r for r in nets if r["unseen"] and r["hand"] == "two_finger"]
     oracle = [r for r in rows if r["model"] == "oracle"]
     out = []
     if t4:

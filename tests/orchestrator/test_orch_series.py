@@ -71,6 +71,9 @@ def test_aggregate_and_tables() -> None:
     text = paper_tables(rows)
     assert "| 2-Fin Min-PNet ball | 4 | 75.00% | 50.00% | 0 |" in text
     assert "Table 6" in text and "| 2-Fin CNN doll | 1 | 0.00% | 0.00% | 1 |" in text
+    oracle_only = paper_tables(aggregate([result(TrialSpec(0, 0, "ball", "two_finger",
+                                                           "oracle"), True, True)]))
+    assert "Table" not in oracle_only and "| 2-Fin Oracle ball | 1 | 100.00% |" in oracle_only
 
 
 def test_run_folder_is_complete_after_every_trial(tmp_path: Path) -> None:
