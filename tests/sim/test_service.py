@@ -105,9 +105,11 @@ def test_oracle_pick_and_place_over_grpc(client):
 def test_movej_past_its_deadline_stops_the_arm(client):
     s = client.reset(seed=0, object="ball", hand="two_finger")
     target = s.home_q + np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-    req = arm_pb2.MoveJRequest(q=list(target), time=60.0)  # 60 s of simulated motion
+    # The longest motion accepted (120 s simulated) and a short deadline: even when a
+    # loaded machine notices the deadline late, the arm is still far from the target.
+    req = arm_pb2.MoveJRequest(q=list(target), time=120.0)
     with pytest.raises(grpc.RpcError) as e:
-        client.stub.ArmMoveJ(req, timeout=0.3)
+        client.stub.ArmMoveJ(req, timeout=0.2)
     assert e.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
     st = client.stop()  # waits for the cancelled motion to release the world
     q = np.array(st.joints.position)
