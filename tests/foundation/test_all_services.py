@@ -21,7 +21,12 @@ import pytest
 from eyegrasp.service import channel, wait_for_serving
 from eyegrasp.testing import fuzz_service
 from eyegrasp.v1 import (
-    arm_pb2, controller_pb2, gripper_pb2, perception_pb2, predictor_pb2, sim_pb2,
+    arm_pb2,
+    controller_pb2,
+    gripper_pb2,
+    perception_pb2,
+    predictor_pb2,
+    sim_pb2,
 )
 
 ROOT = Path(__file__).resolve().parents[2]
