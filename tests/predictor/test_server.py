@@ -356,3 +356,10 @@ def test_service_process_starts_serves_and_stops_on_sigterm(tiny_models, tiny_da
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_fuzzed_requests_never_crash_the_service(client):
+    from eyegrasp.testing import fuzz_service
+
+    _, ch = client
+    fuzz_service(ch, predictor_pb2.DESCRIPTOR.services_by_name["PredictorService"], max_examples=25)
