@@ -179,7 +179,10 @@ def _pct(k: int, n: int) -> str:
 def aggregate(results: Sequence[TrialResult]) -> list[dict[str, Any]]:
     groups: dict[tuple[str, str, str], list[TrialResult]] = defaultdict(list)
     for r in results:
-        groups[(r.spec.object, r.spec.hand, r.spec.model)].append(r)
+        model = r.spec.model
+        if model == "default" and "/" in r.source:  # the registry's choice, e.g. "cnn/..."
+            model = r.source.split("/", 1)[0]
+        groups[(r.spec.object, r.spec.hand, model)].append(r)
     rows = []
     for (obj, hand, model), rs in sorted(groups.items()):
         n = len(rs)

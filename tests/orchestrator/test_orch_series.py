@@ -136,3 +136,11 @@ def test_registry_models_lists_entries_whose_checkpoint_exists(tmp_path: Path) -
     pred = dataclasses.replace(pred, options={"registry": str(tmp_path / "none.json")})
     assert registry_models(dataclasses.replace(cfg, services={**cfg.services,
                                                               "predictor": pred})) is None
+
+
+def test_default_model_rows_name_the_registry_choice() -> None:
+    r = result(TrialSpec(0, 0, "ball", "five_finger", "default"), True, True)
+    r.source = "cnn/ball/five_finger/joints@ab12"
+    rows = aggregate([r])
+    assert rows[0]["model"] == "cnn"
+    assert "| 5-Fin CNN ball | 1 | 100.00% |" in paper_tables(rows)
