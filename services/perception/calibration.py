@@ -316,6 +316,28 @@ def write_flange_camera(config_path: str | Path, T: np.ndarray) -> None:
     atomic_write_text(path, text)
 
 
+def _place_sim_board(cell: Any, target: np.ndarray) -> np.ndarray:
+    """Reset the simulated cell with its calibration board lying at ``target`` (x, y);
+    returns the sim's ground-truth T_flange_camera."""
+    import grpc
+
+    from eyegrasp import convert
+    from eyegrasp.service import channel
+    from eyegrasp.v1 import sim_pb2, sim_pb2_grpc
+
+    T_board = np.eye(4)
+    T_board[:2, 3] = target[:2]
+    sim = sim_pb2_grpc.SimServiceStub(channel(cell.address_of("sim"), cell))
+    spec = sim_pb2.SceneSpec(objects=[sim_pb2.ObjectSpec(
+        name="calibration_board", pose=convert.pose_to_proto(T_board), has_pose=True)])
+    try:
+        current = sim.GetScene(sim_pb2.GetSceneRequest(), timeout=10)
+        scene = sim.Reset(sim_pb2.ResetRequest(seed=0, hand=current.hand, spec=spec), timeout=60)
+    except grpc.RpcError as e:
+        raise EyegraspError(f"sim service: {e.code()} {e.details()}") from None
+    return convert.pose_from_proto(scene.T_flange_camera)
+
+
 # --- CLI ----------------------------------------------------------------------------
 def calibrate_cli(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(
@@ -336,6 +358,9 @@ def calibrate_cli(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--synthetic", action="store_true",
                    help="no arm or camera: the whole loop on rendered views with a known "
                         "ground truth; prints the error of every method")
+    p.add_argument("--sim-board", action="store_true",
+                   help="simulated cell: reset the sim with its calibration board at the target "
+                        "and report the error against the sim's ground-truth camera mount")
     p.add_argument("--pixel-noise", type=float, default=0.0,
                    help="--synthetic: Gaussian image noise, grey levels")
     args = p.parse_args(argv)
@@ -393,6 +418,10 @@ def calibrate_cli(argv: Sequence[str] | None = None) -> int:
             target = np.array(args.target)
         T_target = np.eye(4)
         T_target[:3, 3] = target
+        X_true = None
+        if args.sim_board:
+            X_true = _place_sim_board(cell, target)
+            T_target[2, 3] = 0.004  # the board's top face
         joints = observation_poses(T_target, args.poses, X0, q0, args.distance, seed=args.seed)
         res = calibrate(move_to, grab, joints, board, args.method)
         move_to(q0)
@@ -405,6 +434,13 @@ def calibrate_cli(argv: Sequence[str] | None = None) -> int:
     print(f"board pose spread over views: {res.spread_m * 1e3:.3f} mm, "
           f"{np.rad2deg(res.spread_rad):.4f} deg (RMS)")
     print("T_flange_camera =\n" + str(res.T_flange_camera))
+    if X_true is not None:
+        from eyegrasp import transforms as tf
+
+        X = res.T_flange_camera
+        print(f"error vs the sim's ground truth: "
+              f"{np.linalg.norm(X[:3, 3] - X_true[:3, 3]) * 1e3:.3f} mm, "
+              f"{np.rad2deg(tf.angle_between(X[:3, :3], X_true[:3, :3])):.4f} deg")
     if args.write:
         write_flange_camera(cell.path, res.T_flange_camera)
         print(f"wrote T_flange_camera into {cell.path} [services.perception.options]")

@@ -162,6 +162,33 @@ def _doll() -> ObjectModel:
                        radius=0.026, height=0.114)
 
 
+#: The calibration chessboard: 10 x 7 squares of 30 mm (9 x 6 inner corners, the default
+#: of `eyegrasp calibrate`), black squares on a white plate with a 30 mm margin.
+BOARD_SQUARES = (10, 7)
+BOARD_SQUARE = 0.030
+BOARD_MARGIN = 0.030
+BOARD_THICKNESS = 0.004
+
+
+def _calibration_board() -> ObjectModel:
+    """A flat chessboard lying on the table for hand-eye calibration. Its frame is at
+    the plate's bottom centre; the first inner corner (OpenCV's origin for a
+    9 x 6 pattern) lies one square in from the plate's -x/-y chessboard corner."""
+    nx, ny = BOARD_SQUARES
+    sq, t = BOARD_SQUARE, BOARD_THICKNESS
+    half = (nx * sq / 2 + BOARD_MARGIN, ny * sq / 2 + BOARD_MARGIN)
+    white, black = (0.97, 0.97, 0.97, 1.0), (0.03, 0.03, 0.03, 1.0)
+    geoms = [Geom("box", (half[0], half[1], t / 2), (0.0, 0.0, t / 2), rgba=white)]
+    for i in range(nx):
+        for j in range(ny):
+            if (i + j) % 2 == 0:
+                x = (i + 0.5) * sq - nx * sq / 2
+                y = (j + 0.5) * sq - ny * sq / 2
+                geoms.append(Geom("box", (sq / 2, sq / 2, 0.0002), (x, y, t + 0.0002), rgba=black))
+    return ObjectModel("calibration_board", common_pb2.OBJECT_CLASS_OTHER, 0.3, tuple(geoms),
+                       (2 * half[0], 2 * half[1], t + 0.0004), radius=0.0, height=t)
+
+
 def _qmul(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float, float]:
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
@@ -180,6 +207,7 @@ CATALOGUE = {
     "spray_bottle": _spray_bottle,
     "sock_ball": _sock_ball,
     "doll": _doll,
+    "calibration_board": _calibration_board,
 }
 #: The paper's three training classes (section 5).
 PAPER_OBJECTS = ("bottle", "bowl", "ball")

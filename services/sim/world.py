@@ -466,7 +466,7 @@ class World:
         names = ["target"] + [f"distractor_{i}" for i in range(len(reqs) - 1)]
         fixed = [None if r.T_base_object is None else self._validate_pose(r.T_base_object, f"object "
                  f"{i} ({r.name})", m) for i, (r, m) in enumerate(zip(reqs, models, strict=True))]
-        pool = [n for n in CATALOGUE if n != reqs[0].name]
+        pool = [n for n in CATALOGUE if n not in (reqs[0].name, "calibration_board")]
         for k in range(distractors):
             nm = pool[int(rng.integers(len(pool)))]
             models.append(make_object(nm))
