@@ -59,6 +59,9 @@ __all__ = [
 DT = 0.002
 LIFT_SUCCESS = 0.10  # m, paper / VGN: lifted 10 cm
 _TRACK_EVERY = 20  # physics steps between success-tracking / warning checks (40 ms)
+#: Joint speed (rad/s) below which a finished motion has come to rest: half the arm
+#: service's standstill threshold (services.arm.core.STILL_SPEED = 0.01 rad/s).
+STILL_SPEED = 0.005
 _DROP_TIME = 0.15  # s out of hand contact (outside the place area) = dropped
 
 
@@ -730,10 +733,11 @@ class World:
             st = self.arm_state()
             return MotionStatus(st, False, float(self.data.time - t0), "stopped")
         self._q_hold = target.copy()
-        # settle: up to 0.5 s until within tolerance and at rest
-        for _ in range(13):
+        # settle: up to 1 s until within tolerance and at rest (slower than STILL_SPEED,
+        # so that the arm service accepts the next motion at once)
+        for _ in range(25):
             st = self.arm_state()
-            if np.abs(st.q - target).max() < tol and np.abs(st.qd).max() < 0.02:
+            if np.abs(st.q - target).max() < tol and np.abs(st.qd).max() < STILL_SPEED:
                 break
             self._advance(_TRACK_EVERY)
         st = self.arm_state()
