@@ -19,6 +19,7 @@ import argparse
 import dataclasses
 import ipaddress
 import logging
+import os
 import signal
 import sys
 import threading
@@ -122,8 +123,23 @@ def _already_aborted(context: grpc.ServicerContext) -> bool:
     return code not in (None, grpc.StatusCode.OK)
 
 
+_in_flight = 0
+_in_flight_lock = threading.Lock()
+
+
+def _count(delta: int) -> None:
+    global _in_flight
+    with _in_flight_lock:
+        _in_flight += delta
+
+
+def calls_in_flight() -> int:
+    """Handlers of this process still running (across every server of the process)."""
+    return _in_flight
+
+
 class _Interceptor(grpc.ServerInterceptor):  # type: ignore[type-arg]
-    """Maps exceptions to status codes and logs one line per call."""
+    """Maps exceptions to status codes, logs one line per call, counts running handlers."""
 
     def intercept_service(
         self,
@@ -149,6 +165,7 @@ class _Interceptor(grpc.ServerInterceptor):  # type: ignore[type-arg]
         def wrap_unary(fn: Callable[[Any, grpc.ServicerContext], Any]) -> Callable[..., Any]:
             def wrapped(request: Any, context: grpc.ServicerContext) -> Any:
                 t0 = time.perf_counter()
+                _count(+1)
                 try:
                     response = fn(request, context)
                 except Exception as exc:
@@ -157,6 +174,8 @@ class _Interceptor(grpc.ServerInterceptor):  # type: ignore[type-arg]
                         raise
                     _map_exception(exc, context, method)
                     raise
+                finally:
+                    _count(-1)
                 finish(context, t0, None)
                 return response
 
@@ -165,6 +184,7 @@ class _Interceptor(grpc.ServerInterceptor):  # type: ignore[type-arg]
         def wrap_stream(fn: Callable[[Any, grpc.ServicerContext], Iterator[Any]]) -> Callable[..., Any]:
             def wrapped(request: Any, context: grpc.ServicerContext) -> Iterator[Any]:
                 t0 = time.perf_counter()
+                _count(+1)
                 try:
                     yield from fn(request, context)
                 except Exception as exc:
@@ -173,6 +193,8 @@ class _Interceptor(grpc.ServerInterceptor):  # type: ignore[type-arg]
                         raise
                     _map_exception(exc, context, method)
                     raise
+                finally:
+                    _count(-1)
                 finish(context, t0, None)
 
             return wrapped
@@ -417,6 +439,14 @@ def main_for(name: str, build: Callable[[ServiceContext], Bundle], argv: Sequenc
     log.info("serving %s on %s:%d (backend %s)", name, host, port, ctx.config.backend)
 
     stopping = threading.Event()
+    stopped = threading.Event()
+
+    def stop_server() -> None:
+        # In-flight calls get `grace` seconds, then they are cancelled; a handler that
+        # ignores its cancellation must not hold the shutdown (wait_for_termination
+        # would wait for it), so the stop is bounded.
+        server.stop(args.grace).wait(args.grace + 2.0)
+        stopped.set()
 
     def on_signal(signum: int, _frame: Any) -> None:
         if stopping.is_set():
@@ -424,11 +454,26 @@ def main_for(name: str, build: Callable[[ServiceContext], Bundle], argv: Sequenc
         stopping.set()
         log.info("received %s, stopping", signal.Signals(signum).name)
         ctx.health.shutdown()
-        threading.Thread(target=server.stop, args=(args.grace,), daemon=True).start()
+        threading.Thread(target=stop_server, name="stop", daemon=True).start()
+
+    def watch_termination() -> None:
+        server.wait_for_termination()
+        stopped.set()
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    server.wait_for_termination()
+    threading.Thread(target=watch_termination, name="termination", daemon=True).start()
+    stopped.wait()
     ctx.close()
+    running = calls_in_flight()
     log.info("stopped")
+    if running:
+        # A handler still computing after the grace period (its call is already
+        # cancelled) must not keep the process alive: the executor's threads are
+        # joined at interpreter exit. Everything is closed; leave now.
+        log.warning("exiting with %d handler thread(s) still running", running)
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
     return 0

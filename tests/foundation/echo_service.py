@@ -2,13 +2,15 @@
 
 It becomes ready right after build unless $ECHO_NOT_READY is set, so tests see
 both health states. Design raises a domain error for non-positive sample times
-and echoes otherwise; every other method answers UNIMPLEMENTED honestly.
+and echoes otherwise; Simulate blocks for 120 s ignoring cancellation; every other
+method answers UNIMPLEMENTED honestly.
 """
 
 from __future__ import annotations
 
 import os
 import sys
+import threading
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
@@ -23,6 +25,12 @@ class EchoServicer(controller_pb2_grpc.ControllerServiceServicer):
         if not request.sample_time > 0:
             raise InvalidArgument(f"sample_time must be > 0 s, got {request.sample_time}")
         return controller_pb2.DesignResponse(design_id=f"echo-{request.sample_time}")
+
+    def Simulate(self, request, context):  # type: ignore[no-untyped-def]
+        """A handler that keeps computing long after its caller is gone (it never
+        looks at the call's cancellation), like a long simulation."""
+        threading.Event().wait(120)
+        return controller_pb2.SimulateResponse()
 
 
 def build(ctx: ServiceContext) -> Bundle:

@@ -61,6 +61,24 @@ def test_service_serves_then_stops_cleanly(sig: signal.Signals) -> None:
             proc.wait()
 
 
+def test_a_handler_stuck_after_the_grace_period_does_not_keep_the_process_alive() -> None:
+    proc, address = start("--grace", "0.5")
+    try:
+        assert wait_for_serving(address, timeout=10)
+        stub = controller_pb2_grpc.ControllerServiceStub(channel(address))
+        with pytest.raises(grpc.RpcError) as e:
+            stub.Simulate(controller_pb2.SimulateRequest(), timeout=0.5)
+        assert e.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=20)  # the handler would run for 120 s
+        assert proc.returncode == 0, err
+        assert "exiting with 1 handler thread(s) still running" in err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
 def test_not_ready_backend_keeps_health_not_serving() -> None:
     proc, address = start(env={"ECHO_NOT_READY": "1"})
     try:
