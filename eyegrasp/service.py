@@ -162,6 +162,13 @@ class _Interceptor(grpc.ServerInterceptor):  # type: ignore[type-arg]
                     code = str(context.code()).removeprefix("StatusCode.")  # type: ignore[attr-defined]
                 log.log(level, "%s %s %.2f ms: %s", method, code, ms, exc)
 
+        def fail(context: grpc.ServicerContext, t0: float, exc: Exception) -> None:
+            """Log the failed call and abort it with the mapped status (raises), unless the
+            handler already aborted it itself (then the caller re-raises)."""
+            finish(context, t0, exc)
+            if not _already_aborted(context):
+                _map_exception(exc, context, method)
+
         def wrap_unary(fn: Callable[[Any, grpc.ServicerContext], Any]) -> Callable[..., Any]:
             def wrapped(request: Any, context: grpc.ServicerContext) -> Any:
                 t0 = time.perf_counter()
@@ -169,10 +176,7 @@ class _Interceptor(grpc.ServerInterceptor):  # type: ignore[type-arg]
                 try:
                     response = fn(request, context)
                 except Exception as exc:
-                    finish(context, t0, exc)
-                    if _already_aborted(context):
-                        raise
-                    _map_exception(exc, context, method)
+                    fail(context, t0, exc)
                     raise
                 finally:
                     _count(-1)
@@ -188,10 +192,7 @@ class _Interceptor(grpc.ServerInterceptor):  # type: ignore[type-arg]
                 try:
                     yield from fn(request, context)
                 except Exception as exc:
-                    finish(context, t0, exc)
-                    if _already_aborted(context):
-                        raise
-                    _map_exception(exc, context, method)
+                    fail(context, t0, exc)
                     raise
                 finally:
                     _count(-1)
