@@ -125,7 +125,7 @@ def test_fuzz_harness_accepts_clean_service_and_catches_a_crash(server) -> None:
     address, _ = server
     desc = controller_pb2.DESCRIPTOR.services_by_name["ControllerService"]
     with channel(address) as ch:
-        seen = fuzz_service(ch, desc, max_examples=8, skip=["Identify"])
+        seen = fuzz_service(ch, desc, max_examples=25, skip=["Identify"])
         assert grpc.StatusCode.INVALID_ARGUMENT in seen["Design"]
         with pytest.raises(AssertionError, match=r"Identify answered StatusCode\.INTERNAL"):
             fuzz_service(ch, desc, max_examples=3)
