@@ -25,6 +25,10 @@ T_co = TypeVar("T_co", covariant=True)
 
 Clock = Callable[[], float]
 
+#: The error codes of a capture that found nothing of the class asked for (perception's
+#: FailedPrecondition "no ... detected", NotFound): an outcome of the scene, not a fault.
+NOTHING_DETECTED = ("FAILED_PRECONDITION", "NOT_FOUND")
+
 
 class CallError(RuntimeError):
     """A call finished with an error.

@@ -364,7 +364,8 @@ def clear_main(argv: Sequence[str]) -> int:
     p.add_argument("--pick-order", default=None, metavar="CLASSES",
                    help="classes to pick first, e.g. bottle (tall objects before their "
                         "neighbours can knock them over); default: the cell config's "
-                        "[orchestrator] pick_order, else the detector's best detection")
+                        "[orchestrator] pick_order, else the detector's best detection; "
+                        "\"\" = none (overrides the config's)")
     p.add_argument("--seed", type=int, default=0, help="seed of the first round")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--config", help="cell config (default: configs/sim_cell.toml)")

@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from eyegrasp.vocabulary import OBJECT_CLASSES
-from orchestrator.calls import Call, CallError, Clock
+from orchestrator.calls import NOTHING_DETECTED, Call, CallError, Clock
 from orchestrator.cell import Cell, CellPoses, CloudReading, GraspProposal, GripperReading, Motion
 from orchestrator.grasping import (
     CentroidSource,
@@ -120,8 +120,6 @@ TRANSITIONS: Mapping[tuple[State, Trigger], State] = MappingProxyType({
 #: The predictor's answer for a (class, hand) without a model of the asked kind
 #: ("no model for class ..." / "no obb for class ...", services/predictor/core.py select).
 _NO_MODEL = re.compile(r"\bno \w+ for class\b")
-#: The error codes of a capture that found nothing of the class asked for.
-_NOTHING_DETECTED = ("FAILED_PRECONDITION", "NOT_FOUND")
 
 # Default per-state timeouts, s (wall clock). Motions in the sim run faster than real
 # time; on hardware at full speed the longest move (observe -> place) takes ~6 s.
@@ -268,6 +266,7 @@ class Machine:
         self.targets: GraspTargets | None = None
         self.holding: bool | None = None
         self.attempts = 0
+        self._absent: list[str] = []
         self.first_hold: bool | None = None
         self._deadline = 0.0
         self._t0 = 0.0
@@ -442,8 +441,9 @@ class Machine:
         self.attempts += 1
         # network / baseline paths: the class to pick (or any), never a scene object name
         name = "target" if self.privileged else ""
+        self._absent = []  # classes this capture found absent (not looked for again)
         if self.object_class is None and not self.privileged:  # "any": pick_order first
-            cloud = yield from self._capture_first_of(self.options.pick_order, [])
+            cloud = yield from self._capture_first_of(self.options.pick_order, self._absent)
             if cloud is not None:
                 self.cloud = cloud
                 return
@@ -451,7 +451,7 @@ class Machine:
             self.cloud = yield self.cell.capture(self.object_class, timeout=self.remaining(),
                                                  object_name=name)
         except CallError as err:
-            if err.code in _NOTHING_DETECTED:
+            if err.code in NOTHING_DETECTED:
                 raise Fail(f"no usable {self.object_class or 'object'} cloud: "
                            f"{err.message}") from err
             raise
@@ -475,7 +475,8 @@ class Machine:
                 if self.object_class is not None or self.privileged:
                     raise Fail(f"no model: {err.message}") from err
                 # picking "any": the best detection of a class that has a model instead
-                cloud = yield from self._capture_other_class(tried)
+                # (not the pick_order classes this attempt's capture found absent)
+                cloud = yield from self._capture_other_class(tried + self._absent)
                 if cloud is None:
                     raise Fail(f"no model: no detection of a class with a model (tried "
                                f"{', '.join(tried)}); {err.message}") from err
@@ -499,7 +500,7 @@ class Machine:
             try:
                 cloud: CloudReading = yield self.cell.capture(c, timeout=self.remaining())
             except CallError as err:
-                if err.code in _NOTHING_DETECTED:  # none of that class
+                if err.code in NOTHING_DETECTED:  # none of that class
                     tried.append(c)
                     continue
                 raise

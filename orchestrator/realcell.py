@@ -46,7 +46,7 @@ from eyegrasp.config import CellConfig, parse_options
 from eyegrasp.convert import CLASS_FROM_PROTO
 from eyegrasp.transforms import T_to_ur_pose
 from eyegrasp.v1 import arm_pb2, perception_pb2
-from orchestrator.calls import Call, CallError, DoneCall
+from orchestrator.calls import NOTHING_DETECTED, Call, CallError, DoneCall
 from orchestrator.cell import CellPoses, CloudReading, Motion, TrialSpec
 from orchestrator.grpc_cell import map_error
 from orchestrator.machine import CallRecord, MachineOutcome
@@ -368,7 +368,7 @@ def detections_now(cell: Any, timeout: float) -> list[tuple[str, np.ndarray, flo
             r = stub.Capture(perception_pb2.CaptureRequest(no_publish=True), timeout=timeout)
         except grpc.RpcError as exc:
             err = map_error("perception.Capture", exc)
-            if err.code in ("FAILED_PRECONDITION", "NOT_FOUND"):
+            if err.code in NOTHING_DETECTED:
                 return []
             raise err from exc
         return [(CLASS_FROM_PROTO.get(o.detection.object_class, "other"),
@@ -377,7 +377,7 @@ def detections_now(cell: Any, timeout: float) -> list[tuple[str, np.ndarray, flo
     try:  # a scripted cell: its best detection of any class
         c: CloudReading = _wait(cell.capture(None, timeout=timeout), timeout)
     except CallError as err:
-        if err.code in ("FAILED_PRECONDITION", "NOT_FOUND"):
+        if err.code in NOTHING_DETECTED:
             return []
         raise
     return [(c.object_class, np.asarray(c.centroid, float), c.score)]

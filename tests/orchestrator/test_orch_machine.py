@@ -720,3 +720,16 @@ def test_computed_place_of_a_side_grasp_releases_5_mm_up() -> None:
     _q_above, q_at = place_targets(SIDE_Q, T_g, T_FLANGE_TCP, T_g[:2, 3], T_place, 0.0)
     assert PLACE_DROP_SIDE == pytest.approx(0.005)
     assert tcp_of(q_at, T_FLANGE_TCP)[2, 3] == pytest.approx(T_g[2, 3] + PLACE_DROP_SIDE, abs=1e-6)
+
+
+def test_a_pick_order_class_found_absent_is_not_captured_again_by_the_no_model_pass() -> None:
+    """The capture found no bottle (pick_order) and its best detection is `other` (no
+    model): the pass over the classes with a model skips the bottle it already knows is
+    absent and goes on to the bowl (one render less)."""
+    cell = _SceneOf(("other", "bowl"))
+    asked: list[str] = []
+    cell.on(None, "predict", make=_no_model_for("other", asked=asked))
+    out = _run_any(cell, ("bottle",))
+    assert out.completed, out.reason
+    assert [i.args[0] for i in cell.issued if i.method == "capture"] == ["bottle", None, "bowl"]
+    assert asked == ["other", "bowl"]
