@@ -24,6 +24,11 @@ object released 2 cm above where it was picked from (a side grasp of a tall obje
 a side grasp then backs out along its approach before it rises (rising straight up
 drags the open hand along a tall object and tips or lifts it).
 
+Where none of a strategy's grasps is reachable and collision-free (a neighbour in the
+way, the edge of the arm's reach), side grasps are tried again turned up to +-80 deg
+about the object's axis and at 0.7 and 1.35 x their height, five-finger top-down grasps
+at more yaws (``FALLBACK_*``); a scene the first tier plans is planned as before.
+
 Joint angles are by closed-form IK (:func:`eyegrasp.kinematics.ik_closest`), each
 pose closest to the previous one, starting from the arm's current configuration.
 """
@@ -104,8 +109,20 @@ def _T(R: np.ndarray, p: np.ndarray) -> np.ndarray:
     return T
 
 
-def _candidates(world, name: str, hand: str) -> tuple[str, list[tuple[np.ndarray, np.ndarray]], float, bool]:
-    """(strategy, [(T_grasp, approach)], close force, grip_by_opening)."""
+#: Fallback candidates (tier 1), planned only when none of the first tier's is reachable
+#: and collision-free (a neighbour in the way, the edge of the arm's reach): side grasps
+#: also turned +-80 deg about the object's axis and at two more heights, five-finger
+#: top-down grasps at more yaws. A scene the first tier plans is planned as before.
+FALLBACK_TURNS = (0.0, 0.35, -0.35, 0.7, -0.7, 1.05, -1.05, 1.4, -1.4)
+FALLBACK_SIDE_HEIGHTS = (0.7, 1.35)   # x the first tier's grasp height
+FALLBACK_TOP_YAWS = (0.8, -0.8, 1.2, -1.2, 1.57, -1.57, math.pi)
+
+
+def _candidates(world, name: str, hand: str, tier: int = 0
+                ) -> tuple[str, list[tuple[np.ndarray, np.ndarray]], float, bool]:
+    """(strategy, [(T_grasp, approach)], close force, grip_by_opening). ``tier`` 1: the
+    fallback candidates (:data:`FALLBACK_TURNS` ...; an empty list where a strategy has
+    none)."""
     st = {o.name: o for o in world.object_states()}
     if name not in st:
         raise InvalidArgument(f"no object {name!r} in the scene: have {sorted(st)}")
@@ -128,14 +145,18 @@ def _candidates(world, name: str, hand: str) -> tuple[str, list[tuple[np.ndarray
     if hand == "two_finger":
         s = hands.TWO_FINGER
         if cls == common_pb2.OBJECT_CLASS_BOTTLE:
-            z = 0.45 * min(m.height, 0.17)
-            p = np.array([T_base_object[0, 3], T_base_object[1, 3], table + z])
+            z0 = 0.45 * min(m.height, 0.17)
             # approach radially from the base, else turned up to +-60 deg about the
-            # bottle axis (the first reachable, collision-free one wins on joint travel)
-            for turn in (0.0, 0.35, -0.35, 0.7, -0.7, 1.05, -1.05):
-                approach = _rz(turn) @ radial
-                R = _frame(approach, np.array([0.0, 0.0, -1.0]))
-                cands.append((_T(R, p), approach))
+            # bottle axis (the reachable, collision-free one of least joint travel wins)
+            turns, heights = (0.0, 0.35, -0.35, 0.7, -0.7, 1.05, -1.05), (1.0,)
+            if tier:
+                turns, heights = FALLBACK_TURNS, FALLBACK_SIDE_HEIGHTS
+            for k in heights:
+                p = np.array([T_base_object[0, 3], T_base_object[1, 3], table + k * z0])
+                for turn in turns:
+                    approach = _rz(turn) @ radial
+                    R = _frame(approach, np.array([0.0, 0.0, -1.0]))
+                    cands.append((_T(R, p), approach))
             return "side", cands, 0.9, False
         if cls == common_pb2.OBJECT_CLASS_BOWL:
             # fingers closed (outer faces 66 mm apart) down next to the floor, then opened
@@ -145,7 +166,7 @@ def _candidates(world, name: str, hand: str) -> tuple[str, list[tuple[np.ndarray
             for yaw in np.linspace(0, math.pi, 6, endpoint=False):
                 R = _frame(down, _rz(yaw) @ radial)
                 cands.append((_T(R, p), down))
-            return "inside", cands, 1.0, True
+            return "inside", [] if tier else cands, 1.0, True
         # ball-like: top-down at the centre of mass height (pads centred on it), but keep
         # the fingertips 4 mm above the table
         zc = max(com[2], table + 0.004 + s.pad_length / 2)
@@ -164,25 +185,29 @@ def _candidates(world, name: str, hand: str) -> tuple[str, list[tuple[np.ndarray
         else:
             for yaw in np.linspace(0, math.pi, 8, endpoint=False):
                 cands.append((_T(_frame(down, _rz(yaw) @ radial), p), down))
-        return "top-down", cands, 0.6, False
+        return "top-down", [] if tier else cands, 0.6, False
     # five-finger
     f = hands.FIVE_FINGER
     palm_to_tcp = f.palm_face_to_tcp  # palm face -> TCP along approach
     if cls == common_pb2.OBJECT_CLASS_BOTTLE:
-        z = table + 0.5 * min(m.height, 0.16)
-        centre = np.array([T_base_object[0, 3], T_base_object[1, 3], z])
+        z0 = 0.5 * min(m.height, 0.16)
         r = m.radius
         cands_out = []
         # approach radially from the base, else turned up to +-60 deg about the bottle
         # axis (as the two-finger side grasp), fingers wrapping either way round
-        for turn in (0.0, 0.35, -0.35, 0.7, -0.7, 1.05, -1.05):
-            approach = _rz(turn) @ radial
-            # palm face 3 mm off the bottle surface
-            p = centre - approach * (r + 0.003 - palm_to_tcp)
-            for side in (1.0, -1.0):
-                tangent = side * np.cross(np.array([0.0, 0.0, 1.0]), approach)
-                R = _frame(approach, tangent)
-                cands_out.append((_T(R, p), approach))
+        turns, heights = (0.0, 0.35, -0.35, 0.7, -0.7, 1.05, -1.05), (1.0,)
+        if tier:
+            turns, heights = FALLBACK_TURNS, FALLBACK_SIDE_HEIGHTS
+        for k in heights:
+            centre = np.array([T_base_object[0, 3], T_base_object[1, 3], table + k * z0])
+            for turn in turns:
+                approach = _rz(turn) @ radial
+                # palm face 3 mm off the bottle surface
+                p = centre - approach * (r + 0.003 - palm_to_tcp)
+                for side in (1.0, -1.0):
+                    tangent = side * np.cross(np.array([0.0, 0.0, 1.0]), approach)
+                    R = _frame(approach, tangent)
+                    cands_out.append((_T(R, p), approach))
         return "side-wrap", cands_out, 0.9, False
     if cls == common_pb2.OBJECT_CLASS_BOWL:
         rim_z = table + m.height
@@ -200,13 +225,13 @@ def _candidates(world, name: str, hand: str) -> tuple[str, list[tuple[np.ndarray
             p = outer + d * (0.014 - knuckle)
             p[2] = rim_z + 0.004 - palm_to_tcp  # palm face 4 mm above the rim
             cands_out.append((_T(_frame(down, d), p), down))
-        return "rim", cands_out, 1.0, False
+        return "rim", [] if tier else cands_out, 1.0, False
     # ball-like: palm down, palm face 2 mm above the top of the object
     top = table + o.size[2]
     # TCP = palm face + palm_to_tcp along the approach (down)
     p = np.array([com[0], com[1], top + 0.002 - palm_to_tcp])
     cands = []
-    for yaw in (0.0, 0.4, -0.4):
+    for yaw in FALLBACK_TOP_YAWS if tier else (0.0, 0.4, -0.4):
         R = _frame(down, _rz(yaw) @ radial)
         cands.append((_T(R, p), down))
     return "top-down", cands, 0.8, False
@@ -268,6 +293,22 @@ def plan_grasp(world, name: str = "target", hand: str | None = None) -> GraspPla
     if hand not in hands.T_FLANGE_TCP:
         raise InvalidArgument(f"unknown hand {hand!r}")
     strategy, cands, force, by_opening = _candidates(world, name, hand)
+    best = _best_plan(world, name, hand, cands)
+    if best is None:  # none of the first tier: the fallback candidates
+        best = _best_plan(world, name, hand, _candidates(world, name, hand, tier=1)[1])
+    if best is None:
+        raise FailedPrecondition(f"no reachable {strategy} grasp of {name!r} for the {hand} hand")
+    o = {s.name: s for s in world.object_states()}[name]
+    _, T_base_pregrasp, T_base_grasp, T_lift, T_pa, T_place, T_back, T_ret, qs, qp = best
+    return GraspPlanResult(name, o.object_class, strategy, T_base_pregrasp, T_base_grasp, T_lift, T_pa, T_place,
+                           qs[0], qs[1], qs[2], qp[0], qp[1], force, by_opening, T_back, T_ret)
+
+
+def _best_plan(world, name: str, hand: str, cands: list[tuple[np.ndarray, np.ndarray]]
+               ) -> tuple | None:
+    """The candidate of least joint travel whose whole chain (pre-grasp, grasp, lift,
+    above the place, place, back-out) is reachable, within the limits, off the table
+    and collision-free on the way in; None when there is none."""
     T_flange_tcp = hands.T_FLANGE_TCP[hand]
     q0 = world._q_hold.copy()
     o = {s.name: s for s in world.object_states()}[name]
@@ -320,8 +361,4 @@ def plan_grasp(world, name: str = "target", hand: str | None = None) -> GraspPla
         cost = float(np.linalg.norm(qs[0] - q0) + np.linalg.norm(qp[0] - qs[2]))
         if best is None or cost < best[0]:
             best = (cost, T_base_pregrasp, T_base_grasp, T_lift, T_pa, T_place, T_back, T_ret, qs, qp)
-    if best is None:
-        raise FailedPrecondition(f"no reachable {strategy} grasp of {name!r} for the {hand} hand")
-    _, T_base_pregrasp, T_base_grasp, T_lift, T_pa, T_place, T_back, T_ret, qs, qp = best
-    return GraspPlanResult(name, o.object_class, strategy, T_base_pregrasp, T_base_grasp, T_lift, T_pa, T_place,
-                           qs[0], qs[1], qs[2], qp[0], qp[1], force, by_opening, T_back, T_ret)
+    return best

@@ -49,3 +49,42 @@ def test_spray_bottle_stands_in_the_place_area(world, hand, seed):
     b = world._obj_body["target"]
     assert world.data.xmat[b].reshape(3, 3)[2, 2] > 0.98  # upright
     assert world.data.xipos[b][2] < mjcf.TABLE_HEIGHT + 0.12  # on the table
+
+
+def test_fallback_candidates_are_planned_only_when_the_first_tier_has_none(world, monkeypatch):
+    """Where no first-tier grasp is reachable (a neighbour in the way, the edge of the
+    reach) the planner tries the fallback tier (more turns about the bottle's axis, two
+    more heights); with neither, the refusal names the strategy."""
+    from eyegrasp.errors import FailedPrecondition
+    from services.sim import oracle
+
+    first = _planned(world, "bottle", "five_finger", 2)  # the first tier plans this scene
+    real = oracle._candidates
+    tiers: list[int] = []
+
+    def no_first_tier(w, name, hand, tier=0):
+        tiers.append(tier)
+        strategy, cands, force, by_opening = real(w, name, hand, tier)
+        return strategy, (cands if tier else []), force, by_opening
+
+    monkeypatch.setattr(oracle, "_candidates", no_first_tier)
+    p = plan_grasp(world, "target", "five_finger")
+    assert tiers == [0, 1]
+    fallback = real(world, "target", "five_finger", 1)[1]
+    assert p.strategy == first.strategy == "side-wrap"
+    assert any(np.allclose(p.T_grasp, T, atol=1e-9) for T, _ in fallback)
+    # the fallback's grasps: more turns and heights than the first tier's
+    assert len(fallback) > len(real(world, "target", "five_finger", 0)[1])
+
+    monkeypatch.setattr(oracle, "_candidates", lambda w, name, hand, tier=0: (
+        "side-wrap", [], 0.9, False))
+    with pytest.raises(FailedPrecondition, match="no reachable side-wrap grasp"):
+        plan_grasp(world, "target", "five_finger")
+
+
+def test_strategies_without_a_fallback_tier_return_none(world):
+    from services.sim import oracle
+
+    world.reset(seed=0, object="bowl", hand="two_finger")
+    assert oracle._candidates(world, "target", "two_finger", 1)[1] == []
+    assert oracle._candidates(world, "target", "two_finger", 0)[1]
