@@ -267,6 +267,7 @@ class Machine:
         self.holding: bool | None = None
         self.attempts = 0
         self._absent: list[str] = []
+        self._inflight: Call[Any] | None = None  # the call a state waits on
         self.first_hold: bool | None = None
         self._deadline = 0.0
         self._t0 = 0.0
@@ -308,6 +309,15 @@ class Machine:
             try:
                 trigger, why = self._run_state(state)
             except BaseException:  # KeyboardInterrupt/SystemExit: stop the arm, re-raise
+                # cancel the call in flight first: a motion the arm has not started yet is
+                # then refused (the Stop sent next may overtake it on its way to the arm,
+                # find nothing moving, and the motion would start after it), one that has
+                # started is stopped by its cancellation and by the Stop
+                if self._inflight is not None:
+                    try:
+                        self._inflight.cancel()
+                    except Exception:
+                        log.exception("could not cancel the call in flight")
                 self._stop_arm()
                 raise
             steps.append(StepRecord(state.value, started - self._t0, self.clock() - started,
@@ -328,11 +338,12 @@ class Machine:
         return outcome
 
     def _run_state(self, state: State) -> tuple[Trigger, str]:
+        self._inflight = None
         try:
             gen = self._handlers[state]()
             if not inspect.isgenerator(gen):
                 return Trigger.OK, ""
-            call = next(gen)
+            call = self._inflight = next(gen)
             while True:
                 if not call.wait(self.remaining()):
                     call.cancel()
@@ -353,11 +364,14 @@ class Machine:
                         return Trigger.TIMEOUT, (f"{call.name} not finished within the "
                                                  f"{timeout:g} s timeout of {state.name}")
                     self._record(call, state, err.code)
-                    call = gen.throw(err)
+                    self._inflight = None
+                    call = self._inflight = gen.throw(err)
                 else:
                     self._record(call, state, "OK")
-                    call = gen.send(value)
+                    self._inflight = None
+                    call = self._inflight = gen.send(value)
         except StopIteration:
+            self._inflight = None
             return Trigger.OK, ""
         except Retry as exc:
             return Trigger.RETRY, str(exc)

@@ -25,7 +25,7 @@ import numpy as np
 
 from eyegrasp import kinematics as kin
 from eyegrasp import safety
-from eyegrasp.errors import DeadlineExceeded, FailedPrecondition, InvalidArgument
+from eyegrasp.errors import Aborted, DeadlineExceeded, FailedPrecondition, InvalidArgument
 from services.arm.motion import JointPath, linear_joint_path, trapezoid, trapezoid_for_duration
 from services.arm.options import ArmOptions
 
@@ -276,10 +276,16 @@ class Arm:
                 "longer deadline or move faster")
         return wall
 
-    def _run(self, fn: Callable[[Any], MotionOutcome], cmd: Any) -> MotionOutcome:
+    def _run(self, fn: Callable[[Any], MotionOutcome], cmd: Any,
+             start: Callable[[], bool] | None = None) -> MotionOutcome:
+        """Run ``cmd`` on the backend; ``start`` (if given) is asked last, once the command
+        is validated: False (its caller went away meanwhile) refuses it, nothing moved."""
         if not self._motion.acquire(blocking=False):
             raise FailedPrecondition("another motion is in progress: wait for it or call Stop")
         try:
+            if start is not None and not start():
+                raise Aborted("the motion's call was cancelled before the motion started; "
+                              "nothing moved")
             return fn(cmd)
         finally:
             self._motion.release()
@@ -312,12 +318,13 @@ class Arm:
 
     def move_j(
         self, q: object, speed: float = 0.0, acceleration: float = 0.0, duration: float = 0.0,
-        *, deadline: float | None = None,
+        *, deadline: float | None = None, start: Callable[[], bool] | None = None,
     ) -> MotionOutcome:
         """Validate and run a movej. ``deadline``: seconds left to the caller (None: no
-        deadline); a motion that cannot finish within it is refused before it starts."""
+        deadline); a motion that cannot finish within it is refused before it starts.
+        ``start``: asked just before the motion starts; False refuses it (Aborted)."""
         cmd = self.validate_move_j(q, speed, acceleration, duration, deadline=deadline)
-        return self._run(self.backend.move_j, cmd)
+        return self._run(self.backend.move_j, cmd, start)
 
     def validate_move_l(
         self, T_base_tcp: object, speed: float = 0.0, acceleration: float = 0.0,
@@ -359,10 +366,11 @@ class Arm:
     def move_l(
         self, T_base_tcp: object, speed: float = 0.0, acceleration: float = 0.0,
         duration: float = 0.0, *, deadline: float | None = None,
+        start: Callable[[], bool] | None = None,
     ) -> MotionOutcome:
-        """Validate and run a movel; ``deadline`` as in :meth:`move_j`."""
+        """Validate and run a movel; ``deadline`` and ``start`` as in :meth:`move_j`."""
         cmd = self.validate_move_l(T_base_tcp, speed, acceleration, duration, deadline=deadline)
-        return self._run(self.backend.move_l, cmd)
+        return self._run(self.backend.move_l, cmd, start)
 
     def stop(self, deceleration: float = 0.0) -> ArmStatus:
         dec = _finite(deceleration, "deceleration") or DEFAULT_STOP_DECELERATION

@@ -135,10 +135,17 @@ class ArmServicer(arm_pb2_grpc.ArmServiceServicer):
         self.health.set_serving(True)
         return out
 
-    def _motion(self, context: grpc.ServicerContext, fn: Callable[[], MotionOutcome]) -> arm_pb2.MotionResult:
+    def _motion(self, context: grpc.ServicerContext,
+                fn: Callable[[Callable[[], bool]], MotionOutcome]) -> arm_pb2.MotionResult:
+        """Run ``fn(start)``: the motion of a call that stops the arm if the call ends
+        (cancelled, deadline) before the motion does. ``start`` is asked by the arm just
+        before the motion starts: a call that ended while it was being validated is
+        refused then (its ``abort`` would have found nothing moving)."""
         finished = threading.Event()
+        ended = threading.Event()
 
         def on_rpc_end() -> None:
+            ended.set()
             if finished.is_set():
                 return
             log.warning("motion call ended before the motion (cancelled or deadline): stopping")
@@ -150,7 +157,7 @@ class ArmServicer(arm_pb2_grpc.ArmServiceServicer):
         if not context.add_callback(on_rpc_end):
             raise InvalidArgument("the call was already cancelled; nothing moved")
         try:
-            outcome = self._call(fn)
+            outcome = self._call(lambda: fn(lambda: not ended.is_set()))
         finally:
             finished.set()
         if not context.is_active():  # ended while moving: the stop was issued
@@ -160,8 +167,9 @@ class ArmServicer(arm_pb2_grpc.ArmServiceServicer):
     def MoveJ(self, request: arm_pb2.MoveJRequest, context: grpc.ServicerContext) -> arm_pb2.MotionResult:
         q = list(request.q)
         return self._motion(
-            context, lambda: self.arm.move_j(q, request.speed, request.acceleration, request.time,
-                                             deadline=context.time_remaining())
+            context, lambda start: self.arm.move_j(q, request.speed, request.acceleration,
+                                                   request.time,
+                                                   deadline=context.time_remaining(), start=start)
         )
 
     def MoveL(self, request: arm_pb2.MoveLRequest, context: grpc.ServicerContext) -> arm_pb2.MotionResult:
@@ -172,8 +180,9 @@ class ArmServicer(arm_pb2_grpc.ArmServiceServicer):
         except (ValueError, TypeError) as e:
             raise InvalidArgument(f"MoveL pose is invalid: {e}") from e
         return self._motion(
-            context, lambda: self.arm.move_l(T, request.speed, request.acceleration, request.time,
-                                             deadline=context.time_remaining())
+            context, lambda start: self.arm.move_l(T, request.speed, request.acceleration,
+                                                   request.time,
+                                                   deadline=context.time_remaining(), start=start)
         )
 
     def Stop(self, request: arm_pb2.StopRequest, context: grpc.ServicerContext) -> arm_pb2.ArmState:

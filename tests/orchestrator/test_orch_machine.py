@@ -733,3 +733,17 @@ def test_a_pick_order_class_found_absent_is_not_captured_again_by_the_no_model_p
     assert out.completed, out.reason
     assert [i.args[0] for i in cell.issued if i.method == "capture"] == ["bottle", None, "bowl"]
     assert asked == ["other", "bowl"]
+
+
+def test_interrupt_cancels_the_motion_in_flight_before_the_stop() -> None:
+    """Ctrl-C while a MoveJ is in flight: that call is cancelled, then the Stop is sent
+    (a Stop alone can overtake the MoveJ on its way to the arm and find nothing moving)."""
+    cell, m = make()
+    cell.on(State.TRANSPORT, "move_j", interrupt=True)
+    with pytest.raises(KeyboardInterrupt):
+        m.run()
+    moving = [i for i in cell.issued if i.method == "move_j" and i.state is State.TRANSPORT]
+    assert moving and moving[-1].call.cancelled
+    assert cell.methods()[-1] == "stop_arm"
+    done = [i for i in cell.issued if i.method == "move_j" and i.state is State.OBSERVE]
+    assert done and not done[0].call.cancelled  # finished calls are left alone

@@ -159,14 +159,20 @@ def test_protective_stop_of_the_fake_arm_pauses_the_series(inprocess: Any,
         arm.backend.clear_protective_stop()
 
 
-def test_ctrl_c_stops_the_arm_before_anything_else(inprocess: Any, tmp_path: Path) -> None:
+@pytest.mark.parametrize("started", [True, False], ids=["moving", "just-sent"])
+def test_ctrl_c_stops_the_arm_before_anything_else(inprocess: Any, tmp_path: Path,
+                                                   started: bool) -> None:
     """Ctrl-C arriving while the machine waits on a motion (the pre-grasp, in flight on
-    the fake arm): the arm's Stop is sent and confirmed, then the interrupt propagates
-    (and only then would the command shut the services down). The fake arm runs 20 x
-    real time, so a pre-grasp left to itself could finish before a loaded machine sends
-    the Stop (a CI run saw it arrive at the target): the fake's slow-motion fault holds
-    that one motion at 1/1000 of its speed until the Stop is confirmed, and the interrupt
-    comes once the fake reports the motion started."""
+    the fake arm): the motion's call is cancelled, the arm's Stop is sent and confirmed,
+    then the interrupt propagates (and only then would the command shut the services
+    down). The fake arm runs 20 x real time, so a pre-grasp left to itself could finish
+    before a loaded machine sends the Stop (a CI run saw it arrive at the target): the
+    fake's slow-motion fault holds that one motion at 1/1000 of its speed until the Stop
+    is confirmed. ``moving``: the interrupt comes once the fake reports the motion
+    started; ``just-sent``: right after the MoveJ was sent, when the Stop can overtake it
+    on its way to the arm (a CI run saw the MoveJ then start after the confirmed Stop and
+    run to its target; the machine now cancels the MoveJ's call first, and the arm
+    refuses a motion whose call ended before it started)."""
     cfg, cell, arm = inprocess
     events: list[str] = []
     target: list[np.ndarray] = []
@@ -194,7 +200,8 @@ def test_ctrl_c_stops_the_arm_before_anything_else(inprocess: Any, tmp_path: Pat
                     # started the fake's motion first (else a Stop can overtake it and
                     # the MoveJ then runs to its end: a CI run saw that race)
                     until = time.monotonic() + 10.0
-                    while not arm.backend.state().moving and time.monotonic() < until:
+                    while started and not arm.backend.state().moving \
+                            and time.monotonic() < until:
                         time.sleep(0.005)
                     events.append("interrupt")
                     raise KeyboardInterrupt
@@ -203,6 +210,7 @@ def test_ctrl_c_stops_the_arm_before_anything_else(inprocess: Any, tmp_path: Pat
                     return call.result()
 
                 def cancel(self) -> None:
+                    events.append("cancel")
                     call.cancel()
             return Interrupted()
 
@@ -220,7 +228,7 @@ def test_ctrl_c_stops_the_arm_before_anything_else(inprocess: Any, tmp_path: Pat
         finally:
             events.append("propagated")
             arm.backend.slow_motion(1.0)
-    assert events == ["interrupt", "stop sent", "stop confirmed=True", "propagated"]
+    assert events == ["interrupt", "cancel", "stop sent", "stop confirmed=True", "propagated"]
     # Stop is acknowledged when the deceleration is commanded (as a UR's stopj is); the
     # arm then comes to rest at 8 rad/s^2, well within 1 s (on a loaded machine the
     # acknowledgement can arrive before the fake's clock reaches standstill).
@@ -230,4 +238,5 @@ def test_ctrl_c_stops_the_arm_before_anything_else(inprocess: Any, tmp_path: Pat
         time.sleep(0.01)
         st = arm.backend.state()
     assert not st.moving
-    assert float(np.abs(st.q - target[0]).max()) > 1e-3  # stopped short of the pre-grasp
+    # stopped short of the pre-grasp (just-sent: or refused before it started)
+    assert float(np.abs(st.q - target[0]).max()) > 1e-3
