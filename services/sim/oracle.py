@@ -118,6 +118,19 @@ FALLBACK_SIDE_HEIGHTS = (0.7, 1.35)   # x the first tier's grasp height
 FALLBACK_TOP_YAWS = (0.8, -0.8, 1.2, -1.2, 1.57, -1.57, math.pi)
 
 
+def _side_approaches(T_base_object: np.ndarray, radial: np.ndarray, z: float, tier: int
+                     ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(point on the object's axis, approach) of side grasps at height ``z``: radially
+    from the robot's base, else turned up to +-60 deg about the axis; ``tier`` 1 (the
+    fallback): up to +-80 deg, at 0.7 and 1.35 x the height above the table."""
+    turns, heights = (0.0, 0.35, -0.35, 0.7, -0.7, 1.05, -1.05), (1.0,)
+    if tier:
+        turns, heights = FALLBACK_TURNS, FALLBACK_SIDE_HEIGHTS
+    table = mjcf.TABLE_HEIGHT
+    return [(np.array([T_base_object[0, 3], T_base_object[1, 3], table + k * (z - table)]),
+             _rz(turn) @ radial) for k in heights for turn in turns]
+
+
 def _candidates(world, name: str, hand: str, tier: int = 0
                 ) -> tuple[str, list[tuple[np.ndarray, np.ndarray]], float, bool]:
     """(strategy, [(T_grasp, approach)], close force, grip_by_opening). ``tier`` 1: the
@@ -145,18 +158,12 @@ def _candidates(world, name: str, hand: str, tier: int = 0
     if hand == "two_finger":
         s = hands.TWO_FINGER
         if cls == common_pb2.OBJECT_CLASS_BOTTLE:
-            z0 = 0.45 * min(m.height, 0.17)
-            # approach radially from the base, else turned up to +-60 deg about the
-            # bottle axis (the reachable, collision-free one of least joint travel wins)
-            turns, heights = (0.0, 0.35, -0.35, 0.7, -0.7, 1.05, -1.05), (1.0,)
-            if tier:
-                turns, heights = FALLBACK_TURNS, FALLBACK_SIDE_HEIGHTS
-            for k in heights:
-                p = np.array([T_base_object[0, 3], T_base_object[1, 3], table + k * z0])
-                for turn in turns:
-                    approach = _rz(turn) @ radial
-                    R = _frame(approach, np.array([0.0, 0.0, -1.0]))
-                    cands.append((_T(R, p), approach))
+            # the jaws at 45 % of the body height (the reachable, collision-free
+            # approach of least joint travel wins)
+            for p, approach in _side_approaches(T_base_object, radial,
+                                                table + 0.45 * min(m.height, 0.17), tier):
+                R = _frame(approach, np.array([0.0, 0.0, -1.0]))
+                cands.append((_T(R, p), approach))
             return "side", cands, 0.9, False
         if cls == common_pb2.OBJECT_CLASS_BOWL:
             # fingers closed (outer faces 66 mm apart) down next to the floor, then opened
@@ -190,24 +197,17 @@ def _candidates(world, name: str, hand: str, tier: int = 0
     f = hands.FIVE_FINGER
     palm_to_tcp = f.palm_face_to_tcp  # palm face -> TCP along approach
     if cls == common_pb2.OBJECT_CLASS_BOTTLE:
-        z0 = 0.5 * min(m.height, 0.16)
         r = m.radius
         cands_out = []
-        # approach radially from the base, else turned up to +-60 deg about the bottle
-        # axis (as the two-finger side grasp), fingers wrapping either way round
-        turns, heights = (0.0, 0.35, -0.35, 0.7, -0.7, 1.05, -1.05), (1.0,)
-        if tier:
-            turns, heights = FALLBACK_TURNS, FALLBACK_SIDE_HEIGHTS
-        for k in heights:
-            centre = np.array([T_base_object[0, 3], T_base_object[1, 3], table + k * z0])
-            for turn in turns:
-                approach = _rz(turn) @ radial
-                # palm face 3 mm off the bottle surface
-                p = centre - approach * (r + 0.003 - palm_to_tcp)
-                for side in (1.0, -1.0):
-                    tangent = side * np.cross(np.array([0.0, 0.0, 1.0]), approach)
-                    R = _frame(approach, tangent)
-                    cands_out.append((_T(R, p), approach))
+        # at mid-body, as the two-finger side grasp, fingers wrapping either way round
+        for centre, approach in _side_approaches(T_base_object, radial,
+                                                 table + 0.5 * min(m.height, 0.16), tier):
+            # palm face 3 mm off the bottle surface
+            p = centre - approach * (r + 0.003 - palm_to_tcp)
+            for side in (1.0, -1.0):
+                tangent = side * np.cross(np.array([0.0, 0.0, 1.0]), approach)
+                R = _frame(approach, tangent)
+                cands_out.append((_T(R, p), approach))
         return "side-wrap", cands_out, 0.9, False
     if cls == common_pb2.OBJECT_CLASS_BOWL:
         rim_z = table + m.height
