@@ -472,7 +472,7 @@ class Machine:
 
     def _predict(self) -> Generator[Call[Any], Any, None]:
         assert self.cloud is not None
-        tried: list[str] = []
+        tried: list[str] = list(self._absent)  # the pick_order classes found absent
         while True:
             # the detection's class selects the model (the oracle plans its own target)
             cls = (self.object_class or self.cloud.object_class) if self.privileged \
@@ -489,8 +489,9 @@ class Machine:
                 if self.object_class is not None or self.privileged:
                     raise Fail(f"no model: {err.message}") from err
                 # picking "any": the best detection of a class that has a model instead
-                # (not the pick_order classes this attempt's capture found absent)
-                cloud = yield from self._capture_other_class(tried + self._absent)
+                # (not the classes tried: those without a model and the pick_order
+                # classes this attempt's capture found absent)
+                cloud = yield from self._capture_other_class(tried)
                 if cloud is None:
                     raise Fail(f"no model: no detection of a class with a model (tried "
                                f"{', '.join(tried)}); {err.message}") from err

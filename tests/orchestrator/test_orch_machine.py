@@ -735,6 +735,16 @@ def test_a_pick_order_class_found_absent_is_not_captured_again_by_the_no_model_p
     assert asked == ["other", "bowl"]
 
 
+def test_the_no_model_failure_names_every_class_tried_including_the_absent_ones() -> None:
+    cell = _SceneOf(("other",))
+    cell.on(None, "predict", make=_no_model_for("other"))
+    out = _run_any(cell, ("bottle",))
+    assert out.final is State.FAILED and out.reason.startswith("no model:")
+    assert "tried bottle, other, bowl, ball)" in out.reason
+    assert [i.args[0] for i in cell.issued if i.method == "capture"] == \
+        ["bottle", None, "bowl", "ball"]
+
+
 def test_interrupt_cancels_the_motion_in_flight_before_the_stop() -> None:
     """Ctrl-C while a MoveJ is in flight: that call is cancelled, then the Stop is sent
     (a Stop alone can overtake the MoveJ on its way to the arm and find nothing moving)."""
