@@ -121,3 +121,19 @@ class DoneCall(Generic[T]):
 
     def cancel(self) -> None:
         return None
+
+
+def wait_result(call: Call[T], timeout: float) -> T:
+    """The call's result, waiting at most ``timeout`` s: on timeout the call is cancelled
+    and DEADLINE_EXCEEDED raised; on Ctrl-C (any BaseException while waiting) the call is
+    cancelled before the interrupt propagates (a motion's cancelled call stops the arm,
+    or is refused if the arm has not started it: docs/arm.md)."""
+    try:
+        done = call.wait(timeout)
+    except BaseException:
+        call.cancel()
+        raise
+    if not done:
+        call.cancel()
+        raise CallError(call.name, "DEADLINE_EXCEEDED", f"not finished within {timeout:g} s")
+    return call.result()

@@ -48,7 +48,7 @@ from eyegrasp.config import load_config
 from eyegrasp.errors import EyegraspError
 from eyegrasp.runtime import atomic_write_text
 from orchestrator import pool
-from orchestrator.calls import CallError
+from orchestrator.calls import CallError, wait_result
 from orchestrator.cell import HANDS, INSTANCE_SPLITS, MODEL_KINDS, PICK_ANY, TrialSpec
 from orchestrator.options import orchestrator_options
 from orchestrator.pool import WorkerCell
@@ -165,13 +165,6 @@ def plan_rounds(rounds: int, hand: str, model: str, seed: int, *, objects: tuple
     return out
 
 
-def _wait(call: Any, timeout: float) -> Any:
-    if not call.wait(timeout):
-        call.cancel()
-        raise CallError(call.name, "DEADLINE_EXCEEDED", f"not finished within {timeout:g} s")
-    return call.result()
-
-
 def _on_table(T: np.ndarray, poses: Any) -> bool:
     """Whether an object at ``T`` is still on the table to be cleared: over the
     workspace, resting on the table (not pushed off it, not left in the air)."""
@@ -198,10 +191,10 @@ def run_round(spec: RoundSpec, cell: Any, topts: TrialOptions) -> RoundResult:
     for k in range(spec.max_attempts):
         seed = spec.seed * 100 + k
         try:
-            poses = _wait(cell.reset_scene(left, seed=seed, hand=spec.hand,
+            poses = wait_result(cell.reset_scene(left, seed=seed, hand=spec.hand,
                                            depth_noise=spec.depth_noise,
                                            timeout=topts.reset_timeout), topts.reset_timeout)
-            now = _wait(cell.scene_objects(timeout=10.0), 10.0)
+            now = wait_result(cell.scene_objects(timeout=10.0), 10.0)
         except CallError as err:
             res.end = f"fault: {err}"
             break
@@ -215,9 +208,9 @@ def run_round(spec: RoundSpec, cell: Any, topts: TrialOptions) -> RoundResult:
                           pick=PICK_ANY)
         r = run_trial(tspec, cell, topts, poses=poses)
         try:
-            verdicts = {sn: _wait(cell.judge(timeout=topts.judge_timeout, object=sn),
+            verdicts = {sn: wait_result(cell.judge(timeout=topts.judge_timeout, object=sn),
                                   topts.judge_timeout) for sn in names}
-            after = _wait(cell.scene_objects(timeout=10.0), 10.0)
+            after = wait_result(cell.scene_objects(timeout=10.0), 10.0)
         except CallError as err:
             res.end = f"fault: {err}"
             break

@@ -312,13 +312,15 @@ class Machine:
                 # cancel the call in flight first: a motion the arm has not started yet is
                 # then refused (the Stop sent next may overtake it on its way to the arm,
                 # find nothing moving, and the motion would start after it), one that has
-                # started is stopped by its cancellation and by the Stop
-                if self._inflight is not None:
-                    try:
+                # started is stopped by its cancellation and by the Stop. Best effort: a
+                # call a handler has started but not yet handed back is not known here.
+                try:
+                    if self._inflight is not None:
                         self._inflight.cancel()
-                    except Exception:
-                        log.exception("could not cancel the call in flight")
-                self._stop_arm()
+                except Exception:
+                    log.exception("could not cancel the call in flight")
+                finally:  # a second Ctrl-C during the cancel still stops the arm
+                    self._stop_arm()
                 raise
             steps.append(StepRecord(state.value, started - self._t0, self.clock() - started,
                                     trigger.value, why))

@@ -46,7 +46,7 @@ from eyegrasp.config import CellConfig, parse_options
 from eyegrasp.convert import CLASS_FROM_PROTO
 from eyegrasp.transforms import T_to_ur_pose
 from eyegrasp.v1 import arm_pb2, perception_pb2
-from orchestrator.calls import NOTHING_DETECTED, Call, CallError, DoneCall
+from orchestrator.calls import NOTHING_DETECTED, Call, CallError, DoneCall, wait_result
 from orchestrator.cell import CellPoses, CloudReading, Motion, TrialSpec
 from orchestrator.grpc_cell import map_error
 from orchestrator.machine import CallRecord, MachineOutcome
@@ -350,13 +350,6 @@ class RealJudgement:
     detections: list[tuple[str, np.ndarray, float]] = field(default_factory=list)
 
 
-def _wait(call: Call[Any], timeout: float) -> Any:
-    if not call.wait(timeout):
-        call.cancel()
-        raise CallError(call.name, "DEADLINE_EXCEEDED", f"not finished within {timeout:g} s")
-    return call.result()
-
-
 def detections_now(cell: Any, timeout: float) -> list[tuple[str, np.ndarray, float]]:
     """Every detection of a fresh capture (class, centroid, score): all classes."""
     inner = cell
@@ -375,7 +368,7 @@ def detections_now(cell: Any, timeout: float) -> list[tuple[str, np.ndarray, flo
                  convert.vector_from_proto(o.centroid), float(o.detection.score))
                 for o in r.objects]
     try:  # a scripted cell: its best detection of any class
-        c: CloudReading = _wait(cell.capture(None, timeout=timeout), timeout)
+        c: CloudReading = wait_result(cell.capture(None, timeout=timeout), timeout)
     except CallError as err:
         if err.code in NOTHING_DETECTED:
             return []
@@ -399,7 +392,7 @@ def judge_real(cell: Any, out: MachineOutcome, picked: CloudReading | None, pose
     t0 = time.monotonic()
     try:
         call = cell.move_j(poses.observe, timeout=timeout)
-        m: Motion = _wait(call, timeout)
+        m: Motion = wait_result(call, timeout)
         if calls is not None:
             calls.append(CallRecord(call.name, "judge", time.monotonic() - t0, "OK"))
         if not m.reached:

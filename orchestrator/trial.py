@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from orchestrator.calls import CallError
+from orchestrator.calls import CallError, wait_result
 from orchestrator.cell import Cell, CellPoses, TrialSpec
 from orchestrator.grasping import source_for
 from orchestrator.machine import CallRecord, Machine, MachineOptions, State, StepRecord
@@ -112,13 +112,6 @@ CSV_FIELDS = list(TrialResult(
     call_time=0.0).row())
 
 
-def _wait(call: Any, timeout: float) -> Any:
-    if not call.wait(timeout):
-        call.cancel()
-        raise CallError(call.name, "DEADLINE_EXCEEDED", f"not finished within {timeout:g} s")
-    return call.result()
-
-
 def run_trial(spec: TrialSpec, cell: Cell, options: TrialOptions | None = None,
               poses: CellPoses | None = None) -> TrialResult:
     """Runs one pick-and-place trial. ``poses`` skips the sim reset (hardware cells:
@@ -130,7 +123,7 @@ def run_trial(spec: TrialSpec, cell: Cell, options: TrialOptions | None = None,
         call = None
         try:
             call = cell.reset(spec, timeout=opts.reset_timeout)
-            poses = _wait(call, opts.reset_timeout)
+            poses = wait_result(call, opts.reset_timeout)
         except CallError as err:
             return TrialResult(spec=spec, final_state="fault", failed_state="reset",
                                reason=str(err), grasp_success=False, place_success=False,
@@ -149,7 +142,7 @@ def run_trial(spec: TrialSpec, cell: Cell, options: TrialOptions | None = None,
     reason = out.reason
     try:
         call = cell.judge(timeout=opts.judge_timeout)
-        j = _wait(call, opts.judge_timeout)
+        j = wait_result(call, opts.judge_timeout)
         judge_calls.append(CallRecord(call.name, "judge",
                                       (call.finished or time.monotonic()) - call.started, "OK"))
         judged, grasp_ok, place_ok, lift = True, j.grasp_success, j.place_success, j.max_lift
@@ -161,7 +154,7 @@ def run_trial(spec: TrialSpec, cell: Cell, options: TrialOptions | None = None,
     snapshot = out.snapshot
     if opts.snapshot and snapshot is None and out.final is not State.FAULT:
         try:
-            snapshot = _wait(cell.overview(timeout=10.0), 10.0)
+            snapshot = wait_result(cell.overview(timeout=10.0), 10.0)
         except CallError:
             snapshot = None
     p = out.proposal

@@ -25,9 +25,9 @@ a side grasp then backs out along its approach before it rises (rising straight 
 drags the open hand along a tall object and tips or lifts it).
 
 Where none of a strategy's grasps is reachable and collision-free (a neighbour in the
-way, the edge of the arm's reach), side grasps are tried again turned up to +-80 deg
-about the object's axis and at 0.7 and 1.35 x their height, five-finger top-down grasps
-at more yaws (``FALLBACK_*``); a scene the first tier plans is planned as before.
+way, the edge of the arm's reach), side grasps are tried again at 0.7 and 1.35 x their
+height (not at the first tier's), each turned up to +-80 deg about the object's axis,
+five-finger top-down grasps at more yaws (``FALLBACK_*``); a scene the first tier plans is planned as before.
 
 Joint angles are by closed-form IK (:func:`eyegrasp.kinematics.ik_closest`), each
 pose closest to the previous one, starting from the arm's current configuration.
@@ -111,8 +111,8 @@ def _T(R: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 #: Fallback candidates (tier 1), planned only when none of the first tier's is reachable
 #: and collision-free (a neighbour in the way, the edge of the arm's reach): side grasps
-#: also turned +-80 deg about the object's axis and at two more heights, five-finger
-#: top-down grasps at more yaws. A scene the first tier plans is planned as before.
+#: at two other heights (0.7 and 1.35 x the first tier's), each turned up to +-80 deg
+#: about the object's axis; five-finger top-down grasps at more yaws. A scene the first tier plans is planned as before.
 FALLBACK_TURNS = (0.0, 0.35, -0.35, 0.7, -0.7, 1.05, -1.05, 1.4, -1.4)
 FALLBACK_SIDE_HEIGHTS = (0.7, 1.35)   # x the first tier's grasp height
 FALLBACK_TOP_YAWS = (0.8, -0.8, 1.2, -1.2, 1.57, -1.57, math.pi)

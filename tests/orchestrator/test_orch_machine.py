@@ -745,15 +745,25 @@ def test_the_no_model_failure_names_every_class_tried_including_the_absent_ones(
         ["bottle", None, "bowl", "ball"]
 
 
-def test_interrupt_cancels_the_motion_in_flight_before_the_stop() -> None:
+def test_interrupt_cancels_the_motion_in_flight_before_the_stop(monkeypatch) -> None:
     """Ctrl-C while a MoveJ is in flight: that call is cancelled, then the Stop is sent
     (a Stop alone can overtake the MoveJ on its way to the arm and find nothing moving)."""
+    from orch_scripted import ScriptedCall
+
     cell, m = make()
     cell.on(State.TRANSPORT, "move_j", interrupt=True)
+    events: list[str] = []
+    cancel = ScriptedCall.cancel
+    monkeypatch.setattr(ScriptedCall, "cancel",
+                        lambda self: (events.append(f"cancel {self.name}"), cancel(self))[1])
+    stop = cell.stop_arm
+    monkeypatch.setattr(cell, "stop_arm",
+                        lambda **k: (events.append("stop_arm"), stop(**k))[1])
     with pytest.raises(KeyboardInterrupt):
         m.run()
     moving = [i for i in cell.issued if i.method == "move_j" and i.state is State.TRANSPORT]
     assert moving and moving[-1].call.cancelled
+    assert events == [f"cancel {moving[-1].call.name}", "stop_arm"]
     assert cell.methods()[-1] == "stop_arm"
     done = [i for i in cell.issued if i.method == "move_j" and i.state is State.OBSERVE]
     assert done and not done[0].call.cancelled  # finished calls are left alone

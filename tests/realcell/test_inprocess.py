@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 import re
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -172,10 +173,27 @@ def test_ctrl_c_stops_the_arm_before_anything_else(inprocess: Any, tmp_path: Pat
     started; ``just-sent``: right after the MoveJ was sent, when the Stop can overtake it
     on its way to the arm (a CI run saw the MoveJ then start after the confirmed Stop and
     run to its target; the machine now cancels the MoveJ's call first, and the arm
-    refuses a motion whose call ended before it started)."""
+    refuses a motion whose call ended before it started). The arm service's handling of
+    that MoveJ is awaited (its ``Arm.move_j`` returned or raised, or it was never
+    called) and no backend motion may begin after the confirmed Stop."""
     cfg, cell, arm = inprocess
     events: list[str] = []
     target: list[np.ndarray] = []
+    core = arm.bundle.servicers[0][1].arm  # the service's Arm (its safety gate)
+    handled = threading.Event()
+    arm_move_j, backend_move_j = core.move_j, arm.backend.move_j
+
+    def watched_move_j(*a: Any, **k: Any) -> Any:
+        try:
+            return arm_move_j(*a, **k)
+        finally:
+            if target and np.allclose(a[0], target[0]):
+                handled.set()
+
+    def watched_backend(cmd: Any) -> Any:
+        if target and np.allclose(cmd.q, target[0]):
+            events.append("backend motion")
+        return backend_move_j(cmd)
 
     class CtrlC:
         def __init__(self, inner: Any) -> None:
@@ -222,13 +240,26 @@ def test_ctrl_c_stops_the_arm_before_anything_else(inprocess: Any, tmp_path: Pat
             arm.backend.slow_motion(1.0)  # the deceleration at the arm's own rate
             return call
 
-    with pytest.raises(KeyboardInterrupt):
-        try:
-            _series(cfg, cell, tmp_path, 1, observer=CtrlC)
-        finally:
-            events.append("propagated")
-            arm.backend.slow_motion(1.0)
-    assert events == ["interrupt", "cancel", "stop sent", "stop confirmed=True", "propagated"]
+    core.move_j, arm.backend.move_j = watched_move_j, watched_backend  # type: ignore[method-assign]
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            try:
+                _series(cfg, cell, tmp_path, 1, observer=CtrlC)
+            finally:
+                events.append("propagated")
+                arm.backend.slow_motion(1.0)
+        # the interrupted MoveJ's handling at the arm (a cancelled call the server never
+        # dispatches does not call it: then the wait ends at its bound)
+        handled.wait(2.0)
+    finally:
+        core.move_j, arm.backend.move_j = arm_move_j, backend_move_j  # type: ignore[method-assign]
+    motions = [e for e in events if e == "backend motion"]
+    after_stop = events[events.index("stop confirmed=True"):]
+    assert "backend motion" not in after_stop, events  # nothing started after the Stop
+    assert [e for e in events if e != "backend motion"] == \
+        ["interrupt", "cancel", "stop sent", "stop confirmed=True", "propagated"]
+    if started:  # the motion had begun at the fake before the interrupt
+        assert motions == ["backend motion"]
     # Stop is acknowledged when the deceleration is commanded (as a UR's stopj is); the
     # arm then comes to rest at 8 rad/s^2, well within 1 s (on a loaded machine the
     # acknowledgement can arrive before the fake's clock reaches standstill).

@@ -71,7 +71,8 @@ def test_fallback_candidates_are_planned_only_when_the_first_tier_has_none(world
     p = plan_grasp(world, "target", "five_finger")
     assert tiers == [0, 1]
     fallback = real(world, "target", "five_finger", 1)[1]
-    assert p.strategy == first.strategy == "side-wrap"
+    assert first.strategy == "side-wrap"
+    assert not any(np.allclose(first.T_grasp, T, atol=1e-9) for T, _ in fallback)
     assert any(np.allclose(p.T_grasp, T, atol=1e-9) for T, _ in fallback)
     # the fallback's grasps: more turns and heights than the first tier's
     assert len(fallback) > len(real(world, "target", "five_finger", 0)[1])
@@ -82,9 +83,34 @@ def test_fallback_candidates_are_planned_only_when_the_first_tier_has_none(world
         plan_grasp(world, "target", "five_finger")
 
 
-def test_strategies_without_a_fallback_tier_return_none(world):
+def test_strategies_without_a_fallback_tier_have_no_fallback_candidates(world):
     from services.sim import oracle
 
     world.reset(seed=0, object="bowl", hand="two_finger")
     assert oracle._candidates(world, "target", "two_finger", 1)[1] == []
     assert oracle._candidates(world, "target", "two_finger", 0)[1]
+
+
+def test_side_approaches_first_tier_and_fallback():
+    """The first tier is the grasp height only, radial and turned +-0.35, +-0.7, +-1.05
+    rad about the axis, in that order (what the tables' oracle rows were planned with);
+    the fallback: 0.7 and 1.35 x the height above the table, each with +-1.4 rad too."""
+    from services.sim import oracle
+
+    T = np.eye(4)
+    T[:3, 3] = [0.4, -0.3, mjcf.TABLE_HEIGHT]
+    radial = np.array([0.8, -0.6, 0.0])
+    z = mjcf.TABLE_HEIGHT + 0.05
+    first = oracle._side_approaches(T, radial, z, 0)
+    turns = (0.0, 0.35, -0.35, 0.7, -0.7, 1.05, -1.05)
+    assert len(first) == len(turns)
+    for (p, a), t in zip(first, turns, strict=True):
+        np.testing.assert_allclose(p, [0.4, -0.3, z], atol=1e-12)
+        c, s = np.cos(t), np.sin(t)
+        np.testing.assert_allclose(a, [c * 0.8 + s * 0.6, s * 0.8 - c * 0.6, 0.0], atol=1e-12)
+    fb = oracle._side_approaches(T, radial, z, 1)
+    assert len(fb) == 2 * 9
+    heights = sorted({round(float(p[2] - mjcf.TABLE_HEIGHT), 9) for p, _ in fb})
+    assert heights == [pytest.approx(0.035), pytest.approx(0.0675)]
+    assert max(abs(np.arctan2(np.cross(radial, a)[2], radial @ a)) for _, a in fb) == \
+        pytest.approx(1.4, abs=1e-9)
