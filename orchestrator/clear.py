@@ -192,8 +192,9 @@ def run_round(spec: RoundSpec, cell: Any, topts: TrialOptions) -> RoundResult:
         seed = spec.seed * 100 + k
         try:
             poses = wait_result(cell.reset_scene(left, seed=seed, hand=spec.hand,
-                                           depth_noise=spec.depth_noise,
-                                           timeout=topts.reset_timeout), topts.reset_timeout)
+                                                 depth_noise=spec.depth_noise,
+                                                 timeout=topts.reset_timeout),
+                                topts.reset_timeout)
             now = wait_result(cell.scene_objects(timeout=10.0), 10.0)
         except CallError as err:
             res.end = f"fault: {err}"
@@ -209,7 +210,7 @@ def run_round(spec: RoundSpec, cell: Any, topts: TrialOptions) -> RoundResult:
         r = run_trial(tspec, cell, topts, poses=poses)
         try:
             verdicts = {sn: wait_result(cell.judge(timeout=topts.judge_timeout, object=sn),
-                                  topts.judge_timeout) for sn in names}
+                                        topts.judge_timeout) for sn in names}
             after = wait_result(cell.scene_objects(timeout=10.0), 10.0)
         except CallError as err:
             res.end = f"fault: {err}"
