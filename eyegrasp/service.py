@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import faulthandler
 import ipaddress
 import logging
 import os
@@ -383,6 +384,10 @@ def main_for(name: str, build: Callable[[ServiceContext], Bundle], argv: Sequenc
         level=args.log_level.upper(), stream=sys.stderr,
         format=f"%(asctime)s {name} %(levelname)s %(name)s: %(message)s",
     )
+    # SIGUSR1 prints every thread's stack to stderr: a process that does not stop can
+    # say where it is (tests send it before they kill one)
+    if hasattr(signal, "SIGUSR1"):
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
     from eyegrasp.runtime import limit_threads
 
     limit_threads(args.threads)

@@ -127,7 +127,18 @@ def test_python_m_services_arm_serves_and_exits_on_sigterm(tmp_path: Path) -> No
             r = stub.MoveJ(arm_pb2.MoveJRequest(q=q), timeout=20)
             assert r.reached and r.state.backend == "fake"
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(20) == 0
+        try:
+            assert proc.wait(20) == 0
+        except subprocess.TimeoutExpired:
+            # where it is stuck: the chassis prints every thread's stack on SIGUSR1
+            proc.send_signal(signal.SIGUSR1)
+            try:
+                out, _ = proc.communicate(timeout=2)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                out, _ = proc.communicate(timeout=10)
+            pytest.fail(f"the service did not exit within 20 s of SIGTERM; its output "
+                        f"after the port line, with the threads' stacks:\n{out[-8000:]}")
     finally:
         if proc.poll() is None:
             proc.kill()
