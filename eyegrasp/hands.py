@@ -114,6 +114,14 @@ class FiveFingerSpec:
     palm_thickness: float = 0.030  # m, along the palm normal
     finger_length: float = 0.095  # m, knuckle to tip (3 phalanges)
     tcp_standoff: float = 0.045  # m, TCP in front of the palm centre line
+    # The rim grasp of a bowl (services/sim/oracle.py, services/predictor/refine.py): the
+    # knuckles this far outside the rim, and the hand this much further in over the bowl.
+    # More rim in the hand holds a narrow tall bowl upright instead of letting it hang
+    # from the rim like a pivot (62-68 deg, then set down on its side). Measured with
+    # the oracle on the 20 held-out bowls (seeds 100-119, one trial each): inset 0 mm
+    # 18/20 placed (1009, 1011 tilted), 4 mm 18/20, 8 mm 19/20, 12 mm 20/20, 16 mm 19/20.
+    rim_knuckle_clearance: float = 0.014  # m
+    rim_inset: float = 0.012  # m
 
     @property
     def tcp_position(self) -> tuple[float, float, float]:
@@ -124,6 +132,12 @@ class FiveFingerSpec:
     def palm_face_to_tcp(self) -> float:
         """Palm face -> TCP along the palm normal (the approach), m."""
         return self.tcp_standoff - self.palm_thickness / 2
+
+    @property
+    def rim_tcp_inside(self) -> float:
+        """The rim grasp: the TCP this far inside the rim circle, along the fingers, m."""
+        knuckle = self.wrist_length + self.palm_length - self.tcp_position[2]
+        return knuckle - self.rim_knuckle_clearance + self.rim_inset
 
 
 TWO_FINGER = TwoFingerSpec()

@@ -33,6 +33,13 @@ onto the axis; the five-finger TCP to where the oracle puts it, ``standoff`` in 
 the palm face: ``axis - a (r + 3 mm - standoff)``, ``a`` the horizontal approach. Height
 and orientation are kept; the same refusals as the rim's (radius, residual, shift, IK)
 and an approach more than 60 deg from horizontal (not a side grasp).
+
+:func:`refine_rim_grasp` does it for the five-finger rim grasp of a bowl (option
+``refine_rim``, on by default): the TCP moved to ``tcp_inside`` inside the rim circle
+fitted to the cloud's top band (geometric fit, an arc of at least ``min_arc_deg``),
+along the fingers' horizontal direction, which is where the oracle puts it
+(services/sim/oracle.py ``RIM_INSET``: far enough in that a narrow tall bowl is held
+upright, not hanging from its rim).
 """
 
 from __future__ import annotations
@@ -230,3 +237,61 @@ def refine_side_grasp(q: np.ndarray, cloud: np.ndarray, T_flange_tcp: np.ndarray
     where = "onto the axis" if standoff is None else "to the palm's stand-off from the axis"
     return _move_tcp_xy(q, T, target, T_flange_tcp, cfg.max_shift, "axis", "it is",
                         f"{where} (radius {1000 * fit.radius:.0f} mm)")
+
+
+@dataclass(frozen=True)
+class RimGraspConfig:
+    band: float = 0.006  # the top band of the cloud: points within this of its highest, m
+    search_radius: float = 0.16  # only points within this (xy) of the predicted TCP, m
+    min_points: int = 20
+    radius_range: tuple[float, float] = (0.04, 0.11)  # a bowl's rim radius, m
+    # the refined TCP at most this far (xy) from the prediction, m: the other refinements'
+    # 25 mm plus the rim inset the network's labels did not have (eyegrasp/hands.py)
+    max_shift: float = 0.037
+    max_rms: float = 0.004  # circle-fit residual, m
+    min_arc_deg: float = 90.0  # the rim points must span at least this arc of the circle
+    max_tilt_deg: float = 30.0  # the approach at most this far from straight down
+
+
+def refine_rim_grasp(q: np.ndarray, cloud: np.ndarray, T_flange_tcp: np.ndarray,
+                     tcp_inside: float, cfg: RimGraspConfig = RimGraspConfig()
+                     ) -> tuple[np.ndarray, float | None, str]:
+    """(joints, shift in m or None, why): the five-finger rim grasp of a bowl ``q`` (palm
+    down across the rim, fingers along TCP x pointing away from the bowl) moved to where
+    the oracle puts it: the TCP ``tcp_inside`` inside the rim circle fitted to the cloud's
+    top band (the geometric least-squares circle), along the fingers' horizontal
+    direction ``d``: ``centre + d (r - tcp_inside)``; height and orientation kept. Or
+    ``q`` unchanged with the reason it was not (a steep approach, too few rim points, a
+    short arc, radius, residual, shift, IK)."""
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape != (6,) or not np.all(np.isfinite(q)):
+        return q, None, "no finite prediction to refine"
+    T = kinematics.fk(q, T_flange_tcp)
+    tilt = float(np.degrees(np.arccos(np.clip(-T[2, 2], -1.0, 1.0))))
+    if tilt > cfg.max_tilt_deg:
+        return q, None, f"rim not used: the approach is {tilt:.0f} deg from straight down"
+    d = T[:2, 0]
+    if np.linalg.norm(d) < 1e-6:
+        return q, None, "rim not used: the fingers point straight down"
+    d = d / np.linalg.norm(d)
+    c = np.asarray(cloud, dtype=np.float64)
+    c = c[np.all(np.isfinite(c), axis=1)]
+    c = c[np.linalg.norm(c[:, :2] - T[:2, 3], axis=1) <= cfg.search_radius]
+    if len(c) < cfg.min_points:
+        return q, None, f"rim not used: {len(c)} cloud points near the grasp"
+    top = c[c[:, 2] >= c[:, 2].max() - cfg.band]
+    if len(top) < cfg.min_points:
+        return q, None, f"rim not used: {len(top)} points on the rim band, at least {cfg.min_points} needed"
+    fit = fit_circle_geometric(top[:, :2])
+    lo, hi = cfg.radius_range
+    if not lo <= fit.radius <= hi:
+        return q, None, (f"rim not used: rim radius {1000 * fit.radius:.0f} mm outside "
+                         f"{1000 * lo:.0f}-{1000 * hi:.0f} mm")
+    if fit.rms > cfg.max_rms:
+        return q, None, f"rim not used: rim fit residual {1000 * fit.rms:.1f} mm > {1000 * cfg.max_rms:.1f} mm"
+    span = arc_span_deg(top[:, :2], fit.centre)
+    if span < cfg.min_arc_deg:
+        return q, None, f"rim not used: the rim points cover {span:.0f} deg (< {cfg.min_arc_deg:.0f})"
+    target = fit.centre + d * (fit.radius - tcp_inside)
+    return _move_tcp_xy(q, T, target, T_flange_tcp, cfg.max_shift, "rim", "it is",
+                        f"to the rim grasp (radius {1000 * fit.radius:.0f} mm)")

@@ -82,6 +82,7 @@ class PredictorOptions:
     warmup: bool = True
     refine_inside: bool = True  # move inside (bowl) grasps onto the cloud's rim circle (refine.py)
     refine_side: bool = True  # move bottle side grasps onto the cloud's axis (refine.py)
+    refine_rim: bool = True  # move five-finger bowl rim grasps to the rim fitted to the cloud
 
 
 def class_name(value: int) -> str:
@@ -296,7 +297,8 @@ def build(ctx: ServiceContext) -> Bundle:
     try:
         predictor = Predictor.from_registry(reg, device=opts.device, validation=val, output=opts.output,
                                             refine_inside=opts.refine_inside,
-                                            refine_side=opts.refine_side)
+                                            refine_side=opts.refine_side,
+                                            refine_rim=opts.refine_rim)
         if opts.warmup:
             predictor.warmup()
     except FailedPrecondition as exc:

@@ -216,13 +216,14 @@ def _candidates(world, name: str, hand: str, tier: int = 0
         # the knuckles sit just outside the rim so the fingers curl down around the
         # outer wall (which narrows towards the foot, so the grip cups it from below),
         # and the thumb (behind the TCP) sweeps down inside the bowl.
-        knuckle = f.wrist_length + f.palm_length - hands.T_FLANGE_TCP["five_finger"][2, 3]
+        # (the hand f.rim_inset further in than the knuckles just outside the rim: held
+        # upright, a narrow tall bowl does not hang from the rim; eyegrasp/hands.py)
         cands_out = []
         # far rim first, then rims turned towards the robot until one is reachable
         for turn in (0.0, 0.5, -0.5, 1.0, -1.0, 1.57, -1.57):
             d = _rz(turn) @ radial
             outer = centre_xy + d * m.radius
-            p = outer + d * (0.014 - knuckle)
+            p = outer - d * f.rim_tcp_inside
             p[2] = rim_z + 0.004 - palm_to_tcp  # palm face 4 mm above the rim
             cands_out.append((_T(_frame(down, d), p), down))
         return "rim", [] if tier else cands_out, 1.0, False

@@ -260,3 +260,59 @@ def test_the_predictor_refines_bottle_side_grasps_unless_told_not_to() -> None:
     assert r5.refinement.startswith("moved") and "stand-off" in r5.refinement, r5.refinement
     # a ball is never moved by the bottle refinement
     assert on.predict(cloud, "ball", "two_finger", "min_pnet").refinement == ""
+
+
+def _rim_grasp(xy: np.ndarray, d: np.ndarray, z: float) -> np.ndarray:
+    """Joints of a five-finger rim grasp: palm down (TCP z = -z), fingers along d."""
+    t5 = T_FLANGE_TCP["five_finger"]
+    x = np.r_[d / np.linalg.norm(d), 0.0]
+    zz = np.array([0.0, 0.0, -1.0])
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x, np.cross(zz, x), zz])
+    T[:3, 3] = np.r_[xy, z]
+    return kinematics.ik_closest(T, np.array([0.3, -1.5, 1.6, -1.6, -1.57, 0.0]), t5)
+
+
+def test_the_five_finger_rim_grasp_goes_where_the_oracle_holds_the_rim() -> None:
+    """centre + d (r - tcp_inside), d the fingers' horizontal direction: the TCP
+    ``FIVE_FINGER.rim_tcp_inside`` (34.1 mm: knuckles 14 mm outside the rim, the hand
+    12 mm further in) inside the rim circle; height and orientation kept."""
+    from eyegrasp.hands import FIVE_FINGER
+    from services.predictor.refine import refine_rim_grasp
+
+    t5 = T_FLANGE_TCP["five_finger"]
+    inside = FIVE_FINGER.rim_tcp_inside
+    assert inside == pytest.approx(0.0361 - 0.014 + 0.012, abs=1e-9)
+    d = np.array([math.cos(-2.0), math.sin(-2.0)])
+    want = CENTRE + d * (0.07 - inside)
+    q = _rim_grasp(want + d * 0.011 + np.array([-d[1], d[0]]) * 0.004, d, 0.09)
+    q2, shift, why = refine_rim_grasp(q, bowl_cloud(arc=(0.0, 1.2 * math.pi)), t5, inside)
+    assert shift is not None, why
+    T0, T2 = kinematics.fk(q, t5), kinematics.fk(q2, t5)
+    assert np.linalg.norm(T2[:2, 3] - want) < 0.002  # the rim (noise 1 mm, 216 deg seen)
+    assert shift == pytest.approx(math.hypot(0.011, 0.004), abs=0.002)
+    assert T2[2, 3] == pytest.approx(T0[2, 3], abs=1e-6)
+    np.testing.assert_allclose(T2[:3, :3], T0[:3, :3], atol=1e-6)
+
+
+def test_the_rim_grasp_refinement_refuses_what_is_not_a_rim_grasp_of_a_bowl() -> None:
+    from eyegrasp.hands import FIVE_FINGER
+    from services.predictor.refine import refine_rim_grasp
+
+    t5 = T_FLANGE_TCP["five_finger"]
+    inside = FIVE_FINGER.rim_tcp_inside
+    d = np.array([1.0, 0.0])
+    q = _rim_grasp(CENTRE + d * (0.07 - inside), d, 0.09)
+    c = bowl_cloud()
+    ang = np.arctan2(c[:, 1] - CENTRE[1], c[:, 0] - CENTRE[0])
+    _q, shift, why = refine_rim_grasp(q, c[np.abs(ang) < 0.3], t5, inside)  # 34 deg seen
+    assert shift is None and "deg" in why, why
+    far = _rim_grasp(CENTRE + d * (0.07 - inside) + np.array([0.0, 0.045]), d, 0.09)
+    _q, shift, why = refine_rim_grasp(far, bowl_cloud(), t5, inside)
+    assert shift is None and "from the prediction" in why
+    _q, shift, why = refine_rim_grasp(q, bowl_cloud(r_top=0.15), t5, inside)
+    assert shift is None and "rim radius" in why
+    side = kinematics.ik_closest(kinematics.fk(q, t5) @ np.array(
+        [[1, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1.0]]), q, t5)  # approach level
+    _q, shift, why = refine_rim_grasp(side, bowl_cloud(), t5, inside)
+    assert shift is None and "from straight down" in why
