@@ -240,15 +240,14 @@ def refine_side_grasp(q: np.ndarray, cloud: np.ndarray, T_flange_tcp: np.ndarray
 
 
 @dataclass(frozen=True)
-class RimGraspConfig:
-    band: float = 0.006  # the top band of the cloud: points within this of its highest, m
+class RimGraspConfig(RimConfig):
+    """:class:`RimConfig` for the five-finger rim grasp: the whole visible rim around a
+    TCP that sits near the rim, not at the centre."""
+
     search_radius: float = 0.16  # only points within this (xy) of the predicted TCP, m
-    min_points: int = 20
-    radius_range: tuple[float, float] = (0.04, 0.11)  # a bowl's rim radius, m
     # the refined TCP at most this far (xy) from the prediction, m: the other refinements'
     # 25 mm plus the rim inset the network's labels did not have (eyegrasp/hands.py)
     max_shift: float = 0.037
-    max_rms: float = 0.004  # circle-fit residual, m
     min_arc_deg: float = 90.0  # the rim points must span at least this arc of the circle
     max_tilt_deg: float = 30.0  # the approach at most this far from straight down
 
