@@ -142,10 +142,8 @@ class ArmServicer(arm_pb2_grpc.ArmServiceServicer):
         before the motion starts: a call that ended while it was being validated is
         refused then (its ``abort`` would have found nothing moving)."""
         finished = threading.Event()
-        ended = threading.Event()
 
         def on_rpc_end() -> None:
-            ended.set()
             if finished.is_set():
                 return
             log.warning("motion call ended before the motion (cancelled or deadline): stopping")
@@ -157,7 +155,7 @@ class ArmServicer(arm_pb2_grpc.ArmServiceServicer):
         if not context.add_callback(on_rpc_end):
             raise InvalidArgument("the call was already cancelled; nothing moved")
         try:
-            outcome = self._call(lambda: fn(lambda: not ended.is_set()))
+            outcome = self._call(lambda: fn(context.is_active))
         finally:
             finished.set()
         if not context.is_active():  # ended while moving: the stop was issued

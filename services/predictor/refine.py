@@ -38,8 +38,8 @@ and an approach more than 60 deg from horizontal (not a side grasp).
 ``refine_rim``, on by default): the TCP moved to ``tcp_inside`` inside the rim circle
 fitted to the cloud's top band (geometric fit, an arc of at least ``min_arc_deg``),
 along the fingers' horizontal direction, which is where the oracle puts it
-(services/sim/oracle.py ``RIM_INSET``: far enough in that a narrow tall bowl is held
-upright, not hanging from its rim).
+(``eyegrasp.hands.FiveFingerSpec.rim_inset``: far enough in that a narrow tall bowl is
+held upright, not hanging from its rim).
 """
 
 from __future__ import annotations
@@ -60,6 +60,8 @@ class RimConfig:
     radius_range: tuple[float, float] = (0.04, 0.11)  # a bowl's rim radius, m
     max_shift: float = 0.025  # the refined TCP at most this far (xy) from the prediction, m
     max_rms: float = 0.004  # circle-fit residual, m
+    geometric: bool = False  # the geometric least-squares circle instead of Kasa's
+    min_arc_deg: float = 0.0  # the rim points must span at least this arc (0: no check)
 
 
 @dataclass(frozen=True)
@@ -100,12 +102,16 @@ def rim_fit(cloud: np.ndarray, near_xy: np.ndarray, cfg: RimConfig = RimConfig()
     top = c[c[:, 2] >= c[:, 2].max() - cfg.band]
     if len(top) < cfg.min_points:
         raise InvalidArgument(f"{len(top)} points on the rim band, at least {cfg.min_points} needed")
-    fit = fit_circle(top[:, :2])
+    fit = fit_circle_geometric(top[:, :2]) if cfg.geometric else fit_circle(top[:, :2])
     lo, hi = cfg.radius_range
     if not lo <= fit.radius <= hi:
         raise InvalidArgument(f"rim radius {1000 * fit.radius:.0f} mm outside {1000 * lo:.0f}-{1000 * hi:.0f} mm")
     if fit.rms > cfg.max_rms:
         raise InvalidArgument(f"rim fit residual {1000 * fit.rms:.1f} mm > {1000 * cfg.max_rms:.1f} mm")
+    if cfg.min_arc_deg:
+        span = arc_span_deg(top[:, :2], fit.centre)
+        if span < cfg.min_arc_deg:
+            raise InvalidArgument(f"the rim points cover {span:.0f} deg (< {cfg.min_arc_deg:.0f})")
     return fit
 
 
@@ -248,7 +254,8 @@ class RimGraspConfig(RimConfig):
     # the refined TCP at most this far (xy) from the prediction, m: the other refinements'
     # 25 mm plus the rim inset the network's labels did not have (eyegrasp/hands.py)
     max_shift: float = 0.037
-    min_arc_deg: float = 90.0  # the rim points must span at least this arc of the circle
+    geometric: bool = True  # the arc seen around a TCP near the rim is partial
+    min_arc_deg: float = 90.0
     max_tilt_deg: float = 30.0  # the approach at most this far from straight down
 
 
@@ -273,24 +280,10 @@ def refine_rim_grasp(q: np.ndarray, cloud: np.ndarray, T_flange_tcp: np.ndarray,
     if np.linalg.norm(d) < 1e-6:
         return q, None, "rim not used: the fingers point straight down"
     d = d / np.linalg.norm(d)
-    c = np.asarray(cloud, dtype=np.float64)
-    c = c[np.all(np.isfinite(c), axis=1)]
-    c = c[np.linalg.norm(c[:, :2] - T[:2, 3], axis=1) <= cfg.search_radius]
-    if len(c) < cfg.min_points:
-        return q, None, f"rim not used: {len(c)} cloud points near the grasp"
-    top = c[c[:, 2] >= c[:, 2].max() - cfg.band]
-    if len(top) < cfg.min_points:
-        return q, None, f"rim not used: {len(top)} points on the rim band, at least {cfg.min_points} needed"
-    fit = fit_circle_geometric(top[:, :2])
-    lo, hi = cfg.radius_range
-    if not lo <= fit.radius <= hi:
-        return q, None, (f"rim not used: rim radius {1000 * fit.radius:.0f} mm outside "
-                         f"{1000 * lo:.0f}-{1000 * hi:.0f} mm")
-    if fit.rms > cfg.max_rms:
-        return q, None, f"rim not used: rim fit residual {1000 * fit.rms:.1f} mm > {1000 * cfg.max_rms:.1f} mm"
-    span = arc_span_deg(top[:, :2], fit.centre)
-    if span < cfg.min_arc_deg:
-        return q, None, f"rim not used: the rim points cover {span:.0f} deg (< {cfg.min_arc_deg:.0f})"
+    try:
+        fit = rim_fit(cloud, T[:2, 3], cfg)
+    except InvalidArgument as exc:
+        return q, None, f"rim not used: {exc}"
     target = fit.centre + d * (fit.radius - tcp_inside)
     return _move_tcp_xy(q, T, target, T_flange_tcp, cfg.max_shift, "rim", "it is",
                         f"to the rim grasp (radius {1000 * fit.radius:.0f} mm)")
