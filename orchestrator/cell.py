@@ -39,11 +39,19 @@ CATALOGUE_CLASS = {
     "spray_bottle": "bottle",
     "sock_ball": "ball",
     "doll": "ball",
+    # instances only (no catalogue object; services/sim/instances.py): the parametric
+    # boxes, cans and mugs of clutter, the class ``other``'s training targets
+    "box": "other",
+    "can": "other",
+    "mug": "other",
 }
 TRAINING_OBJECTS = ("bottle", "bowl", "ball")
 UNSEEN_OBJECTS = ("spray_bottle", "sock_ball", "doll")
+#: The objects of class ``other`` that exist as parametric instances only ("box@17"): a
+#: trial of one needs an instance split other than "reference".
+INSTANCE_ONLY_OBJECTS = ("box", "can", "mug")
 #: Objects with parametric instances (services/sim/instances.py): "bottle@17".
-INSTANCED_OBJECTS = TRAINING_OBJECTS
+INSTANCED_OBJECTS = TRAINING_OBJECTS + INSTANCE_ONLY_OBJECTS
 #: ``--instances``: which instances a series' trials use, chosen by the trial's seed:
 #: the catalogue object ("reference"), the training split (1-40) or the held-out split
 #: (1001-1020; in no training set). Mirrors services/sim/instances.py SPLITS.
@@ -201,6 +209,9 @@ class TrialSpec:
                               or not 0 < self.instance < 10**6):
             raise ValueError(f"instance {self.instance} of {self.object!r}: only "
                              f"{', '.join(INSTANCED_OBJECTS)} have instances (1..999999)")
+        if self.user is None and self.object in INSTANCE_ONLY_OBJECTS and not self.instance:
+            raise ValueError(f"{self.object!r} exists as parametric instances only: give "
+                             "--instances train or heldout")
 
     @property
     def sim_object(self) -> str:

@@ -63,3 +63,15 @@ def test_unknown_split_is_refused():
 def test_the_trial_csv_names_instance_and_clutter():
     assert {"instance", "distractors"} <= set(CSV_FIELDS)
     assert CSV_FIELDS.index("instance") == CSV_FIELDS.index("object") + 1
+
+
+def test_boxes_cans_and_mugs_are_other_targets_as_instances_only():
+    """The class ``other``'s training targets: parametric instances, no catalogue object."""
+    specs = plan(3 * 40, ["box", "can", "mug"], ["two_finger"], 300000, instances="train")
+    assert {s.object_class for s in specs} == {"other"}
+    assert all(1 <= s.instance <= 40 for s in specs)
+    assert {s.sim_object.split("@")[0] for s in specs} == {"box", "can", "mug"}
+    with pytest.raises(ValueError, match="instances only"):
+        TrialSpec(0, 0, "can", "two_finger")
+    with pytest.raises(ValueError, match="instances only"):
+        series_specs(2, ["mug"], ["two_finger"], ["oracle"], 0, per_cell=True)
