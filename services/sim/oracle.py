@@ -56,6 +56,12 @@ PLACE_DROP = 0.005
 #: the release pose of a top-down grasp: the closed fingers reach below the object
 #: (the five-finger thumb under a ball), lower would press them into the table
 PLACE_DROP_TOP = 0.02
+#: the two-finger top-down grasp of a low object (centre of mass below the pads' half
+#: length) keeps the fingertips this far above the table: 3 mm more than the predictor's
+#: validation demands of the hand's capsules (eyegrasp/safety.py ``link_margin``, 5 mm),
+#: so that a network's grasp a millimetre lower than its label is not refused (at 4 mm
+#: the labels sat on that limit: docs/new_object.md). Balls, lemons and dolls are higher.
+TOP_TIP_CLEARANCE = 0.008
 #: after a side grasp's release the hand backs out along its approach axis this far,
 #: then rises ``RETREAT_RISE`` above the pose above the place area (the machine's retreat
 #: does the same, then goes home over the object): rising straight up drags the open jaws or fingers
@@ -175,8 +181,8 @@ def _candidates(world, name: str, hand: str, tier: int = 0
                 cands.append((_T(R, p), down))
             return "inside", [] if tier else cands, 1.0, True
         # ball-like: top-down at the centre of mass height (pads centred on it), but keep
-        # the fingertips 4 mm above the table
-        zc = max(com[2], table + 0.004 + s.pad_length / 2)
+        # the fingertips TOP_TIP_CLEARANCE above the table
+        zc = max(com[2], table + TOP_TIP_CLEARANCE + s.pad_length / 2)
         if o.catalogue == "doll":
             # the torso front to back (48 mm), pads between the arms and above the legs
             zc = table + 0.044
