@@ -205,16 +205,17 @@ _CLUTTER_RANGE = (2001, 3000)
 
 def distractor_pool(target: ObjectModel) -> list[str]:
     """What a random scene's distractors are drawn from for ``target``: instances of the
-    paper's classes other than the target's, the ``other`` objects (box, can, mug) and
-    the catalogue's doll (an ``other`` to the detector; a ball in the sim, so not
-    next to a ball). Never an object of the target's
+    paper's classes other than the target's, the ``other`` objects (box, can, mug; not
+    next to an ``other`` target) and the catalogue's doll (an ``other`` to the
+    detector; a ball in the sim, so not next to a ball). Never an object of the target's
     class: the pipeline is asked for a class, and a second bottle would make "the bottle"
     ambiguous (a scene with two of a class is an explicit ``spec``)."""
     cls = target.object_class
     pool = [k for k, c in (("bottle", common_pb2.OBJECT_CLASS_BOTTLE),
                             ("bowl", common_pb2.OBJECT_CLASS_BOWL),
                             ("ball", common_pb2.OBJECT_CLASS_BALL)) if c != cls]
-    pool += list(CLUTTER_KINDS)
+    if cls != common_pb2.OBJECT_CLASS_OTHER:
+        pool += list(CLUTTER_KINDS)  # boxes, cans and mugs are `other`
     if target.catalogue != "doll" and cls not in (common_pb2.OBJECT_CLASS_BALL,
                                                    common_pb2.OBJECT_CLASS_OTHER):
         pool.append("doll")  # the sim catalogues the doll as a ball

@@ -113,7 +113,7 @@ def test_reset_with_an_instance_and_clutter(world):
         world.reset(seed=4, object="bottle@zz")
 
 
-@pytest.mark.parametrize("target", ["bottle@1001", "bowl@1002", "ball@1003"])
+@pytest.mark.parametrize("target", ["bottle@1001", "bowl@1002", "ball@1003", "can@1004"])
 def test_clutter_never_holds_the_target_class_and_objects_rest_apart(world, target):
     cls = resolve_object(target).object_class
     for seed in range(8):
@@ -134,7 +134,7 @@ def test_every_generator_compiles_in_a_scene(world):
     for kind in GENERATORS:
         for k in (1, 1001):
             name = f"{kind}@{k}"
-            if kind in ("box", "can", "mug"):  # clutter only: as the object of an explicit scene
+            if kind in ("box", "can", "mug"):  # as the object of an explicit scene too
                 world.reset(seed=1, spec=[ObjectRequest(name)], hand="two_finger")
             else:
                 world.reset(seed=1, object=name, hand="two_finger")
