@@ -42,5 +42,11 @@ for h in two_finger five_finger; do
   $E --objects $UNSEEN "${OBJ[@]}" --hands $h --models oracle --detector ground_truth --run-dir $R/h100_${h}_unseen_oracle
   # ... and with the sim's segmentation as detector: the networks given the object and its class
   $E --objects $UNSEEN "${OBJ[@]}" --hands $h --models default --detector ground_truth --run-dir $R/h100_${h}_unseen_gtperception
+  # ... and asked to pick "any" object (the only one on the table): the class the detector
+  # reports picks the model, the generic `other` model for what it calls `other`
+  $E --objects $UNSEEN "${OBJ[@]}" --hands $h --models default --detector learned --pick any --run-dir $R/h100_${h}_unseen_any
+  # class `other`: held-out boxes, cans and mugs (seeds 0-299, one block of 100 per object)
+  $E --objects box,can,mug --hands $h --models default --detector learned --run-dir $R/h100_${h}_other
+  $E --objects box,can,mug --hands $h --models oracle --detector ground_truth --run-dir $R/h100_${h}_other_oracle
 done
 $PY scripts/t100_tables.py $R --prefix h100 --out docs/results/heldout

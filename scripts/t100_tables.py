@@ -66,10 +66,13 @@ def main(runs: Path, prefix: str = "t100", out: Path = OUT) -> None:
             name += f" (clutter {','.join(sorted(clutter))})"
         if run.endswith("_norefine"):
             name += " (no refinement)"
+        if run.endswith("_any"):
+            name += " (pick any)"
         print(f"| {HAND[hand]} {name} {obj} | {det} | {n} | {100 * first / n:.1f} | "
               f"{100 * place / n:.1f} ({lo:.0f}-{hi:.0f}) | {100 * grasp / n:.1f} |"
               + (f" {src}" if model == "default" else ""))
         table = ("Table 6 (objects out of training)" if "unseen" in run else
+                 "Other (held-out boxes, cans, mugs)" if "_other" in run else
                  "Clutter (3 distractors)" if "clutter" in run else
                  "Table 4 (five-finger hand)" if hand == "five_finger" else "Table 5 (two-finger gripper)")
         bars[table].append((f"{HAND[hand]} {name} {obj}", 100 * place / n, lo, hi))

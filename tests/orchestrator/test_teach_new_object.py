@@ -1,8 +1,8 @@
 """docs/new_object.md and Table 6's mesh objects (issue 14): the generated meshes of
 ``assets/meshes/`` parse, have the documented sizes and classes, are watertight and
 up to date with ``scripts/make_meshes.py``; and a trial of an ``other``-class user
-object whose (class, hand) has no model in the shipped registry ends with a
-"no model" failure of the pick, not a fault."""
+object whose (class, hand) has no model in the registry (the shipped one less its
+generic ``other`` models) ends with a "no model" failure of the pick, not a fault."""
 
 from __future__ import annotations
 
@@ -112,11 +112,14 @@ def test_the_committed_meshes_are_what_the_generator_writes() -> None:
 
 @pytest.mark.sim
 @pytest.mark.parametrize("model", ["default", "obb"])  # "no model for ..." / "no obb for ..."
-def test_an_other_object_without_a_model_fails_the_pick_with_no_model(model: str) -> None:
-    """The shipped registry has no (other, two_finger) model: the trial reaches the
-    predictor (ground-truth perception) and ends 'failed' with 'no model: ...'. (A
-    series -- eyegrasp eval -- switches such trials to the oracle before it starts;
-    this is the trial itself, as eyegrasp clear and the machine run it.)"""
+def test_an_other_object_without_a_model_fails_the_pick_with_no_model(model: str, tmp_path: Path) -> None:
+    """A registry with no (other, two_finger) model (the shipped one without its generic
+    ``other`` models, models/README.md): the trial reaches the predictor (ground-truth
+    perception) and ends 'failed' with 'no model: ...'. (A series -- eyegrasp eval --
+    switches such trials to the oracle before it starts; this is the trial itself, as
+    eyegrasp clear and the machine run it.)"""
+    import json
+
     from eyegrasp.config import load_config
     from orchestrator.cell import TrialSpec
     from orchestrator.local import LocalCell
@@ -129,8 +132,13 @@ def test_an_other_object_without_a_model_fails_the_pick_with_no_model(model: str
                          judge_timeout=opts.judge_timeout)
     user = _objects()["toy_block"]
     spec = TrialSpec(0, 3, "toy_block", "two_finger", model=model, user=user)
+    reg = json.loads((ROOT / "models" / "registry.json").read_text())
+    reg["models"] = [dict(m, checkpoint=str(ROOT / "models" / m["checkpoint"]))
+                     for m in reg["models"] if m["object_class"] != "other"]
+    (tmp_path / "registry.json").write_text(json.dumps(reg))
     local = LocalCell(cfg, ["sim", "perception", "predictor"], direct_sim=True,
-                      options={"perception": {"publish": False, "detector": "ground_truth"}})
+                      options={"perception": {"publish": False, "detector": "ground_truth"},
+                               "predictor": {"registry": str(tmp_path / "registry.json")}})
     with local as cell:
         r = run_trial(spec, cell, topts)
     assert r.final_state == "failed", (r.final_state, r.failed_state, r.reason)
