@@ -11,7 +11,9 @@ A joint prediction whose grip mode is "by opening" (the two-finger inside grasp 
 bowl) is moved onto the rim circle fitted to its cloud (:mod:`refine`; ``refine_inside``
 off: the network's grasp as it is), a bottle's side grasp onto the axis fitted to its
 cloud (``refine_side``), a five-finger rim grasp of a bowl to where the oracle holds the
-rim (``refine_rim``); validation runs on the grasp that is returned.
+rim (``refine_rim``), a two-finger top-down grasp of an ``other`` object turned so its
+jaws close across the cloud's narrow axis (``refine_jaws``); validation runs on the
+grasp that is returned.
 """
 
 from __future__ import annotations
@@ -31,7 +33,12 @@ from eyegrasp.hands import T_FLANGE_TCP
 from eyegrasp.vocabulary import HANDS, MODEL_KINDS, OBJECT_CLASSES
 from services.predictor import registry
 from services.predictor.checkpoint import LoadedModel, load_network
-from services.predictor.refine import refine_inside_grasp, refine_rim_grasp, refine_side_grasp
+from services.predictor.refine import (
+    refine_inside_grasp,
+    refine_jaw_axis,
+    refine_rim_grasp,
+    refine_side_grasp,
+)
 from services.predictor.standardize import vector_to_tcp
 from services.predictor.validation import ValidationConfig, ValidationResult, validate
 
@@ -85,11 +92,13 @@ class Predictor:
         refine_inside: bool = True,
         refine_side: bool = True,
         refine_rim: bool = True,
+        refine_jaws: bool = True,
     ) -> None:
         self.models = list(models)
         self.refine_inside = refine_inside
         self.refine_side = refine_side
         self.refine_rim = refine_rim
+        self.refine_jaws = refine_jaws
         self.preference = preference or registry.DEFAULT_PREFERENCE
         self.validation = validation
         self.output = output
@@ -106,12 +115,13 @@ class Predictor:
         refine_inside: bool = True,
         refine_side: bool = True,
         refine_rim: bool = True,
+        refine_jaws: bool = True,
     ) -> Predictor:
         ents, prefs = registry.entries(path)
         if not ents:
             raise FailedPrecondition(f"the registry {path} lists no models; run `eyegrasp train --all`")
         return cls([load_network(e.checkpoint, device) for e in ents], prefs, validation, output,
-                   refine_inside, refine_side, refine_rim)
+                   refine_inside, refine_side, refine_rim, refine_jaws)
 
     # --- selection ------------------------------------------------------------------------
     def select(self, object_class: str, hand: str, kind: str | None = None) -> LoadedModel:
@@ -151,6 +161,9 @@ class Predictor:
                   and (p_open is None or p_open < 0.5)):
                 q, _, refinement = refine_rim_grasp(q, ctx["cloud"], T_flange_tcp,
                                                     _hands.FIVE_FINGER.rim_tcp_inside)
+            elif (self.refine_jaws and req.object_class == "other" and req.hand == "two_finger"
+                  and (p_open is None or p_open < 0.5)):
+                q, _, refinement = refine_jaw_axis(q, ctx["cloud"], T_flange_tcp)
             tcp = kinematics.fk(q, T_flange_tcp) if np.all(np.isfinite(q)) else np.full((4, 4), np.nan)
             val = validate(q, None, req.hand, self.validation, **ctx)
         else:

@@ -44,6 +44,7 @@ held upright, not hanging from its rim).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -287,3 +288,67 @@ def refine_rim_grasp(q: np.ndarray, cloud: np.ndarray, T_flange_tcp: np.ndarray,
     target = fit.centre + d * (fit.radius - tcp_inside)
     return _move_tcp_xy(q, T, target, T_flange_tcp, cfg.max_shift, "rim", "it is",
                         f"to the rim grasp (radius {1000 * fit.radius:.0f} mm)")
+
+
+@dataclass(frozen=True)
+class JawAxisConfig:
+    """:func:`refine_jaw_axis`: which clouds and grasps it turns."""
+
+    max_down_deg: float = 30.0  # the approach within this of straight down (top-down)
+    band: float = 0.008  # the top face: points within this of the cloud's highest, m
+    min_points: int = 30  # fewer in the band: not turned
+    min_aspect: float = 1.15  # long / narrow axis (std devs) below this: round, not turned
+
+
+def refine_jaw_axis(q: np.ndarray, cloud: np.ndarray, T_flange_tcp: np.ndarray,
+                    cfg: JawAxisConfig = JawAxisConfig()) -> tuple[np.ndarray, float | None, str]:
+    """(joints, turn in rad or None, why): a two-finger top-down grasp ``q`` turned about
+    the vertical through its TCP so that the jaws close across the narrow horizontal
+    axis of the cloud's top face (its points within ``cfg.band`` of the highest: the
+    face the camera above sees whole, where it sees the sides in part), as the oracle grasps a box or a
+    mug (services/sim/oracle.py: the jaws close along the TCP's y, the pads lie along its
+    x, so x goes along the long axis). The closing axis is defined modulo 180 deg,
+    which a regression of wrist 3 cannot represent (docs/results.md "Class other");
+    of the two turns the smaller is taken (<= 90 deg). TCP position and approach
+    kept, joints by the IK nearest ``q``; ``q`` unchanged, with the reason, for a
+    grasp that is not top-down, a round footprint (aspect below ``cfg.min_aspect``:
+    any turn is as good) or no IK solution."""
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape != (6,) or not np.all(np.isfinite(q)):
+        return q, None, "no finite prediction to refine"
+    T = kinematics.fk(q, T_flange_tcp)
+    a = T[:3, 2]
+    off = float(np.degrees(np.arccos(np.clip(-a[2], -1.0, 1.0))))
+    if off > cfg.max_down_deg:
+        return q, None, f"jaw axis not used: the approach is {off:.0f} deg from straight down"
+    pts = np.asarray(cloud, dtype=np.float64).reshape(-1, 3)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if len(pts) == 0:
+        return q, None, "jaw axis not used: no points"
+    # the top face: seen whole from the wrist camera above (the sides only in part)
+    xy = pts[pts[:, 2] >= pts[:, 2].max() - cfg.band][:, :2]
+    if len(xy) < cfg.min_points:
+        return q, None, f"jaw axis not used: {len(xy)} points in the top band (< {cfg.min_points})"
+    w, V = np.linalg.eigh(np.cov(xy.T))  # ascending: V[:, 1] the long axis
+    aspect = float(np.sqrt(max(w[1], 0.0) / max(w[0], 1e-12)))
+    if aspect < cfg.min_aspect:
+        return q, None, f"jaw axis not used: the footprint is round (aspect {aspect:.2f})"
+    long_xy = V[:, 1]
+    x_xy = T[:2, 0]
+    # the turn taking the pads' axis (TCP x, projected) onto +-long, in (-90, 90] deg
+    turn = math.atan2(x_xy[0] * long_xy[1] - x_xy[1] * long_xy[0], float(x_xy @ long_xy))
+    if turn > math.pi / 2:
+        turn -= math.pi
+    elif turn <= -math.pi / 2:
+        turn += math.pi
+    c, s_ = math.cos(turn), math.sin(turn)
+    Rz = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+    T_new = T.copy()
+    T_new[:3, :3] = Rz @ T[:3, :3]
+    try:
+        q_new = kinematics.ik_closest(T_new, q, T_flange_tcp)
+    except InvalidArgument as exc:
+        return q, None, f"jaw axis not used: {exc}"
+    return q_new, turn, (f"jaws turned {math.degrees(turn):+.0f} deg to close across the "
+                         f"footprint's narrow axis (aspect {aspect:.2f})")
+

@@ -83,6 +83,7 @@ class PredictorOptions:
     refine_inside: bool = True  # move inside (bowl) grasps onto the cloud's rim circle (refine.py)
     refine_side: bool = True  # move bottle side grasps onto the cloud's axis (refine.py)
     refine_rim: bool = True  # move five-finger bowl rim grasps to the rim fitted to the cloud
+    refine_jaws: bool = True  # turn two-finger top-down grasps of `other` across the cloud's narrow axis
 
 
 def class_name(value: int) -> str:
@@ -298,7 +299,7 @@ def build(ctx: ServiceContext) -> Bundle:
         predictor = Predictor.from_registry(reg, device=opts.device, validation=val, output=opts.output,
                                             refine_inside=opts.refine_inside,
                                             refine_side=opts.refine_side,
-                                            refine_rim=opts.refine_rim)
+                                            refine_rim=opts.refine_rim, refine_jaws=opts.refine_jaws)
         if opts.warmup:
             predictor.warmup()
     except FailedPrecondition as exc:

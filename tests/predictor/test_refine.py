@@ -316,3 +316,63 @@ def test_the_rim_grasp_refinement_refuses_what_is_not_a_rim_grasp_of_a_bowl() ->
         [[1, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1.0]]), q, t5)  # approach level
     _q, shift, why = refine_rim_grasp(side, bowl_cloud(), t5, inside)
     assert shift is None and "from straight down" in why
+
+
+# --- the jaw axis of two-finger top-down grasps of `other` objects (refine_jaw_axis) ---
+
+
+def box_cloud(yaw: float, sx=0.085, sy=0.045, h=0.06, centre=CENTRE, noise=0.0005, seed=1) -> np.ndarray:
+    """A box as the wrist camera sees it: the whole top face, two side faces."""
+    rng = np.random.default_rng(seed)
+    top = np.c_[rng.uniform(-sx / 2, sx / 2, 1500), rng.uniform(-sy / 2, sy / 2, 1500), np.full(1500, h)]
+    side_a = np.c_[np.full(700, sx / 2), rng.uniform(-sy / 2, sy / 2, 700), rng.uniform(0, h, 700)]
+    side_b = np.c_[rng.uniform(-sx / 2, sx / 2, 800), np.full(800, -sy / 2), rng.uniform(0, h, 800)]
+    pts = np.vstack([top, side_a, side_b]) + rng.normal(scale=noise, size=(3000, 3))
+    c, s = math.cos(yaw), math.sin(yaw)
+    pts[:, :2] = pts[:, :2] @ np.array([[c, s], [-s, c]]) + centre
+    return pts.astype(np.float32)
+
+
+@pytest.mark.parametrize("box_yaw, grasp_yaw", [(0.4, 0.4 + 1.1), (0.4, 0.4 - 1.2), (-0.9, 0.3), (1.3, 1.3)])
+def test_the_jaws_are_turned_to_close_across_the_boxs_narrow_axis(box_yaw, grasp_yaw) -> None:
+    """The pads (TCP x) end along the box's long axis, modulo 180 deg, by the smaller
+    turn; TCP position and approach kept (forward kinematics of the refined joints)."""
+    from services.predictor.refine import refine_jaw_axis
+
+    q = inside_grasp(CENTRE + 0.004, z=0.035, yaw=grasp_yaw)
+    T0 = kinematics.fk(q, T_FT)
+    q2, turn, why = refine_jaw_axis(q, box_cloud(box_yaw), T_FT)
+    assert turn is not None, why
+    T = kinematics.fk(q2, T_FT)
+    long_axis = np.array([math.cos(box_yaw), math.sin(box_yaw)])
+    off = math.degrees(math.acos(min(1.0, abs(float(T[:2, 0] @ long_axis)) / np.linalg.norm(T[:2, 0]))))
+    assert off < 1.5, (off, why)  # 1,500 noisy top-face points: the PCA axis to ~1 deg
+    np.testing.assert_allclose(T[:3, 3], T0[:3, 3], atol=1e-6)
+    np.testing.assert_allclose(T[:3, 2], T0[:3, 2], atol=1e-6)
+    assert abs(turn) <= math.pi / 2 + 1e-9
+    # the turn is the misalignment folded into (-90, 90] deg
+    mis = (box_yaw - grasp_yaw + math.pi / 2) % math.pi - math.pi / 2
+    assert turn == pytest.approx(mis, abs=math.radians(1.5))
+
+
+def test_round_tops_side_grasps_and_bad_input_are_left_alone() -> None:
+    from services.predictor.refine import refine_jaw_axis
+
+    q = inside_grasp(CENTRE, z=0.035, yaw=0.7)
+    square = box_cloud(0.3, sx=0.06, sy=0.06)
+    q2, turn, why = refine_jaw_axis(q, square, T_FT)
+    assert turn is None and "round" in why and np.array_equal(q2, q)
+    cyl = bowl_cloud(r_top=0.035, r_bottom=0.035)  # a can's rim ring on top
+    _q, turn, why = refine_jaw_axis(q, cyl, T_FT)
+    assert turn is None and "round" in why
+    # a side grasp (approach horizontal) is not a top-down grasp
+    R = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, [-0.5, -0.05, 0.06]
+    side = kinematics.ik_closest(T, np.array([0.0, -1.8, 1.8, -1.6, -1.57, 0.0]), T_FT)
+    _q, turn, why = refine_jaw_axis(side, box_cloud(0.2), T_FT)
+    assert turn is None and "from straight down" in why
+    _q, turn, why = refine_jaw_axis(np.full(6, np.nan), box_cloud(0.2), T_FT)
+    assert turn is None and "no finite" in why
+    _q, turn, why = refine_jaw_axis(q, box_cloud(0.2)[:10], T_FT)
+    assert turn is None and "top band" in why
