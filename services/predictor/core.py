@@ -150,6 +150,7 @@ class Predictor:
         T_flange_tcp = T_FLANGE_TCP[req.hand]
         ctx = {"cloud": np.asarray(req.cloud), "envelope": model.envelope}
         refinement = ""
+        opening = p_open is not None and p_open >= 0.5
         if model.output == "joints":
             q = y.copy()
             if self.refine_inside and p_open is not None and p_open >= 0.5:
@@ -165,7 +166,7 @@ class Predictor:
                   and (p_open is None or p_open < 0.5)):
                 q, _, refinement = refine_jaw_axis(q, ctx["cloud"], T_flange_tcp)
             tcp = kinematics.fk(q, T_flange_tcp) if np.all(np.isfinite(q)) else np.full((4, 4), np.nan)
-            val = validate(q, None, req.hand, self.validation, **ctx)
+            val = validate(q, None, req.hand, self.validation, **ctx, grip_by_opening=opening)
         else:
             tcp = vector_to_tcp(y)
             ref = Q_HOME if req.current is None else req.current
@@ -175,10 +176,9 @@ class Predictor:
                 q = np.full(6, np.nan)
                 val = ValidationResult(False, [f"predicted TCP is not reachable: {exc}"])
             else:
-                val = validate(q, tcp, req.hand, self.validation, **ctx)
+                val = validate(q, tcp, req.hand, self.validation, **ctx, grip_by_opening=opening)
         if p_open is None:
             return PredictionResult(q, tcp, model, val, dt, refinement=refinement)
-        opening = bool(p_open >= 0.5)
         return PredictionResult(q, tcp, model, val, dt, opening,
                                 float(p_open if opening else 1.0 - p_open), refinement)
 

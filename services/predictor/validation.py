@@ -49,7 +49,7 @@ except ImportError:  # pragma: no cover - it is a dependency
 
 
 __all__ = ["T_FLANGE_TCP", "ValidationConfig", "ValidationResult", "check_cloud",
-           "check_grasp_point", "grasp_margin", "validate"]
+           "check_grasp_point", "check_jaw_width", "grasp_margin", "validate"]
 
 
 @dataclass(frozen=True)
@@ -64,6 +64,7 @@ class ValidationConfig:
     envelope_margin: float = 0.05  # centroid outside the training range by more: refused, m
     extent_margin: float = 0.03  # extent outside the training range by more: refused, m
     grasp_margin: float | None = None  # grasp centre vs cloud bounds, m (None: the hand's)
+    jaw_margin: float = 0.002  # two-finger: object wider across the jaws than they open + this: refused, m
 
 
 @dataclass
@@ -162,6 +163,29 @@ def check_grasp_point(grasp_centre: np.ndarray, cloud: np.ndarray, hand: str,
     return []
 
 
+def check_jaw_width(T_tcp: np.ndarray, cloud: np.ndarray,
+                    config: ValidationConfig = ValidationConfig()) -> list[str]:
+    """A reason when the two-finger jaws, open, cannot close around the object: the
+    cloud's extent along the closing axis (the TCP's y), over the points between the
+    pads (within half the pad length along the approach, TCP z, and half the pad width
+    plus 5 mm along TCP x), exceeds the jaws' maximum opening (eyegrasp.hands
+    ``TwoFingerSpec.aperture_max``, 74 mm) by more than ``config.jaw_margin``. Such a
+    grasp drives the jaws into the object ("grasp pose not reached: blocked"). A
+    one-sided cloud can only understate the width, so this refuses nothing a wider view
+    would allow. Not for a grip by opening (the inside grasp of a bowl)."""
+    s = _hands.TWO_FINGER
+    c = np.asarray(cloud, dtype=np.float64).reshape(-1, 3)
+    d = (c - T_tcp[:3, 3]) @ T_tcp[:3, :3]  # points in the TCP frame
+    between = (np.abs(d[:, 2]) <= s.pad_length / 2) & (np.abs(d[:, 0]) <= s.pad_width / 2 + 0.005)
+    if np.count_nonzero(between) < 10:
+        return []
+    width = float(d[between, 1].max() - d[between, 1].min())
+    if width > s.aperture_max + config.jaw_margin:
+        return [f"the object is {width * 1000:.0f} mm across the jaws between the pads, which "
+                f"open to {s.aperture_max * 1000:.0f} mm: the jaws would close on it"]
+    return []
+
+
 def validate(
     joints: np.ndarray,
     tcp: np.ndarray | None,
@@ -170,11 +194,14 @@ def validate(
     *,
     cloud: np.ndarray | None = None,
     envelope: dict | None = None,
+    grip_by_opening: bool = False,
 ) -> ValidationResult:
     """Validate a grasp ``joints`` (6,) and optionally the predicted TCP ``T_base_tcp``.
 
     When ``tcp`` is None (a joint-output model) the TCP is ``FK(q) @ T_flange_tcp``
     and the FK/IK check verifies that IK of that TCP returns ``q`` among its solutions.
+    A two-finger grasp that grips by closing (``grip_by_opening`` False) must fit
+    between the open jaws (:func:`check_jaw_width`).
     """
     reasons: list[str] = []
     q = np.asarray(joints, dtype=np.float64)
@@ -229,4 +256,6 @@ def validate(
     if cloud is not None:
         reasons += check_cloud(cloud, envelope, config)
         reasons += check_grasp_point(T_target[:3, 3], cloud, hand, config)
+        if hand == "two_finger" and not grip_by_opening:
+            reasons += check_jaw_width(T_target, cloud, config)
     return ValidationResult(not reasons, reasons, fk_err, height)

@@ -182,3 +182,36 @@ def test_refusal_is_ok_false_with_reasons_not_an_error():
 
     assert check_cloud(_ball_cloud(), ENVELOPE) == []
     assert check_cloud(_ball_cloud(), None) == []  # unknown envelope: degeneracy only
+
+
+def _sphere(r, xy=(-0.45, -0.05), n=3000, seed=0):
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(n, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    return (v * r + np.array([xy[0], xy[1], r])).astype(np.float32)
+
+
+def test_an_object_wider_than_the_open_jaws_is_refused():
+    """Closed form: between the pads a sphere of radius r is 2 r across the jaws (the
+    TCP at its centre); the jaws open to 74 mm, refused above 74 + 2 mm (jaw_margin)."""
+    from eyegrasp.hands import TWO_FINGER
+    from services.predictor.validation import check_jaw_width
+
+    assert TWO_FINGER.aperture_max == pytest.approx(0.074)
+    for r, refused in ((0.030, False), (0.0375, False), (0.0385, True), (0.045, True)):
+        # the TCP (between the pads) at the sphere's centre height
+        _, q = grasp_label(np.array([-0.45, -0.05]), r, "ball", "two_finger")
+        T = kinematics.fk(q, T_FLANGE_TCP["two_finger"])
+        reasons = check_jaw_width(T, _sphere(r))
+        assert bool(reasons) == refused, (r, reasons)
+        r_all = validate(q, None, "two_finger", cloud=_sphere(r))
+        assert any("across the jaws" in s for s in r_all.reasons) == refused, (r, r_all.reasons)
+        if r == 0.045:
+            assert "90 mm across the jaws" in reasons[0], reasons
+    # the inside grasp of a bowl grips by opening: no jaw check
+    _, q = grasp_label(np.array([-0.45, -0.05]), 0.045, "ball", "two_finger")
+    r = validate(q, None, "two_finger", cloud=_sphere(0.045), grip_by_opening=True)
+    assert not any("across the jaws" in s for s in r.reasons)
+    # a cloud with nothing between the pads (a one-sided view) understates, never refuses
+    far = _sphere(0.045) + np.array([0.0, 0.0, 0.2], dtype=np.float32)
+    assert check_jaw_width(kinematics.fk(q, T_FLANGE_TCP["two_finger"]), far) == []
