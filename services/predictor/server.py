@@ -73,6 +73,7 @@ class PredictorOptions:
     envelope_margin: float = 0.05  # cloud centroid vs the training range, m
     extent_margin: float = 0.03  # cloud extent vs the training range, m
     grasp_margin: float = 0.0  # grasp centre vs cloud bounds, m (0: from the hand geometry)
+    jaw_margin: float = 0.002  # two-finger: refused when wider across the jaws than 74 mm + this, m
     max_batch: int = 256  # PredictBatch size limit
     perception_timeout_s: float = 2.0
     subscribe: bool = False  # cache clouds of the perception Zenoh stream
@@ -292,6 +293,7 @@ def build(ctx: ServiceContext) -> Bundle:
         envelope_margin=opts.envelope_margin,
         extent_margin=opts.extent_margin,
         grasp_margin=opts.grasp_margin or None,
+        jaw_margin=opts.jaw_margin,
     )
     predictor, why = None, ""
     reg = _registry_path(opts)
