@@ -167,21 +167,25 @@ def check_jaw_width(T_tcp: np.ndarray, cloud: np.ndarray,
                     config: ValidationConfig = ValidationConfig()) -> list[str]:
     """A reason when the two-finger jaws, open, cannot close around the object: the
     cloud's extent along the closing axis (the TCP's y), over the points between the
-    pads (within half the pad length along the approach, TCP z, and half the pad width
-    plus 5 mm along TCP x), exceeds the jaws' maximum opening (eyegrasp.hands
-    ``TwoFingerSpec.aperture_max``, 74 mm) by more than ``config.jaw_margin``. Such a
-    grasp drives the jaws into the object ("grasp pose not reached: blocked"). A
-    one-sided cloud can only understate the width, so this refuses nothing a wider view
-    would allow. Not for a grip by opening (the inside grasp of a bowl)."""
+    fingers (along the approach, TCP z, from the fingertips back to the jaw guide,
+    ``finger_length``; within half the pad width plus 5 mm along TCP x: for a top-down
+    grasp that includes the object's top face, which the wrist camera sees whole),
+    exceeds the jaws' maximum opening (eyegrasp.hands ``TwoFingerSpec.aperture_max``,
+    74 mm) by more than ``config.jaw_margin``. Such a grasp drives the jaws into the
+    object ("grasp pose not reached: blocked"). A one-sided cloud can only understate
+    the width, so this refuses nothing a wider view would allow. Not for a grip by
+    opening (the inside grasp of a bowl)."""
     s = _hands.TWO_FINGER
     c = np.asarray(cloud, dtype=np.float64).reshape(-1, 3)
     d = (c - T_tcp[:3, 3]) @ T_tcp[:3, :3]  # points in the TCP frame
-    between = (np.abs(d[:, 2]) <= s.pad_length / 2) & (np.abs(d[:, 0]) <= s.pad_width / 2 + 0.005)
+    tips = s.pad_length / 2  # the TCP is the pads' centre; z points out of the fingertips
+    between = ((d[:, 2] <= tips) & (d[:, 2] >= tips - s.finger_length)
+               & (np.abs(d[:, 0]) <= s.pad_width / 2 + 0.005))
     if np.count_nonzero(between) < 10:
         return []
     width = float(d[between, 1].max() - d[between, 1].min())
     if width > s.aperture_max + config.jaw_margin:
-        return [f"the object is {width * 1000:.0f} mm across the jaws between the pads, which "
+        return [f"the object is {width * 1000:.0f} mm across the jaws between the fingers, which "
                 f"open to {s.aperture_max * 1000:.0f} mm: the jaws would close on it"]
     return []
 
