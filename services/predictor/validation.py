@@ -163,6 +163,14 @@ def check_grasp_point(grasp_centre: np.ndarray, cloud: np.ndarray, hand: str,
     return []
 
 
+#: The jaw-width check is for top-down grasps (approach within this of straight down),
+#: where the fingers descend around the object. A side grasp (a bottle's) reaches in
+#: along the table, where a touching neighbour's points in the detection's cloud put
+#: the cloud "wide" although the jaws fit the bottle (a clearing round: a bottle the
+#: check refused at 85 mm had been placed without it).
+JAW_CHECK_MAX_DOWN_DEG = 30.0
+
+
 def check_jaw_width(T_tcp: np.ndarray, cloud: np.ndarray,
                     config: ValidationConfig = ValidationConfig()) -> list[str]:
     """A reason when the two-finger jaws, open, cannot close around the object: the
@@ -174,8 +182,10 @@ def check_jaw_width(T_tcp: np.ndarray, cloud: np.ndarray,
     74 mm) by more than ``config.jaw_margin``. Such a grasp drives the jaws into the
     object ("grasp pose not reached: blocked"). A one-sided cloud can only understate
     the width, so this refuses nothing a wider view would allow. Not for a grip by
-    opening (the inside grasp of a bowl)."""
+    opening (the inside grasp of a bowl), nor for a side grasp (:data:`JAW_CHECK_MAX_DOWN_DEG`)."""
     s = _hands.TWO_FINGER
+    if -T_tcp[2, 2] < np.cos(np.radians(JAW_CHECK_MAX_DOWN_DEG)):
+        return []  # a side grasp: see JAW_CHECK_MAX_DOWN_DEG
     c = np.asarray(cloud, dtype=np.float64).reshape(-1, 3)
     d = (c - T_tcp[:3, 3]) @ T_tcp[:3, :3]  # points in the TCP frame
     tips = s.pad_length / 2  # the TCP is the pads' centre; z points out of the fingertips

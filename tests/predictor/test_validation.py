@@ -215,3 +215,16 @@ def test_an_object_wider_than_the_open_jaws_is_refused():
     # a cloud with nothing between the pads (a one-sided view) understates, never refuses
     far = _sphere(0.045) + np.array([0.0, 0.0, 0.2], dtype=np.float32)
     assert check_jaw_width(kinematics.fk(q, T_FLANGE_TCP["two_finger"]), far) == []
+
+
+def test_the_jaw_check_is_for_top_down_grasps_only():
+    """A side grasp (approach horizontal) of a cloud 90 mm across is not refused by it:
+    a touching neighbour's points make a clutter cloud wide where the jaws fit."""
+    from services.predictor.validation import check_jaw_width
+
+    T = np.eye(4)
+    T[:3, :3] = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # TCP z = base x
+    T[:3, 3] = [-0.45, -0.05, 0.045]
+    assert check_jaw_width(T, _sphere(0.045)) == []
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # the same cloud, top-down: refused
+    assert check_jaw_width(T, _sphere(0.045))
