@@ -150,7 +150,7 @@ class Predictor:
         T_flange_tcp = T_FLANGE_TCP[req.hand]
         ctx = {"cloud": np.asarray(req.cloud), "envelope": model.envelope}
         refinement = ""
-        opening = p_open is not None and p_open >= 0.5
+        opening = bool(p_open is not None and p_open >= 0.5)
         if model.output == "joints":
             q = y.copy()
             if self.refine_inside and p_open is not None and p_open >= 0.5:
