@@ -150,20 +150,21 @@ class Predictor:
         T_flange_tcp = T_FLANGE_TCP[req.hand]
         ctx = {"cloud": np.asarray(req.cloud), "envelope": model.envelope}
         refinement = ""
+        # the grip mode: by opening (the inside grasp), by closing (no head: closing); a
+        # NaN probability is neither, so no refinement runs on it
         opening = bool(p_open is not None and p_open >= 0.5)
+        closing = bool(p_open is None or p_open < 0.5)
         if model.output == "joints":
             q = y.copy()
-            if self.refine_inside and p_open is not None and p_open >= 0.5:
+            if self.refine_inside and opening:
                 q, _, refinement = refine_inside_grasp(q, ctx["cloud"], T_flange_tcp)
-            elif self.refine_side and req.object_class == "bottle" and (p_open is None or p_open < 0.5):
+            elif self.refine_side and req.object_class == "bottle" and closing:
                 q, _, refinement = refine_side_grasp(q, ctx["cloud"], T_flange_tcp,
                                                      SIDE_STANDOFF[req.hand])
-            elif (self.refine_rim and req.object_class == "bowl" and req.hand == "five_finger"
-                  and (p_open is None or p_open < 0.5)):
+            elif self.refine_rim and req.object_class == "bowl" and req.hand == "five_finger" and closing:
                 q, _, refinement = refine_rim_grasp(q, ctx["cloud"], T_flange_tcp,
                                                     _hands.FIVE_FINGER.rim_tcp_inside)
-            elif (self.refine_jaws and req.object_class == "other" and req.hand == "two_finger"
-                  and (p_open is None or p_open < 0.5)):
+            elif self.refine_jaws and req.object_class == "other" and req.hand == "two_finger" and closing:
                 q, _, refinement = refine_jaw_axis(q, ctx["cloud"], T_flange_tcp)
             tcp = kinematics.fk(q, T_flange_tcp) if np.all(np.isfinite(q)) else np.full((4, 4), np.nan)
             val = validate(q, None, req.hand, self.validation, **ctx, grip_by_opening=opening)

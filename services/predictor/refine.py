@@ -51,6 +51,7 @@ import numpy as np
 
 from eyegrasp import kinematics
 from eyegrasp.errors import InvalidArgument
+from eyegrasp.transforms import rot_z
 
 
 @dataclass(frozen=True)
@@ -246,6 +247,11 @@ def refine_side_grasp(q: np.ndarray, cloud: np.ndarray, T_flange_tcp: np.ndarray
                         f"{where} (radius {1000 * fit.radius:.0f} mm)")
 
 
+def _deg_from_down(T: np.ndarray) -> float:
+    """Angle between the TCP's approach (z) and straight down, deg."""
+    return float(np.degrees(np.arccos(np.clip(-T[2, 2], -1.0, 1.0))))
+
+
 @dataclass(frozen=True)
 class RimGraspConfig(RimConfig):
     """:class:`RimConfig` for the five-finger rim grasp: the whole visible rim around a
@@ -274,7 +280,7 @@ def refine_rim_grasp(q: np.ndarray, cloud: np.ndarray, T_flange_tcp: np.ndarray,
     if q.shape != (6,) or not np.all(np.isfinite(q)):
         return q, None, "no finite prediction to refine"
     T = kinematics.fk(q, T_flange_tcp)
-    tilt = float(np.degrees(np.arccos(np.clip(-T[2, 2], -1.0, 1.0))))
+    tilt = _deg_from_down(T)
     if tilt > cfg.max_tilt_deg:
         return q, None, f"rim not used: the approach is {tilt:.0f} deg from straight down"
     d = T[:2, 0]
@@ -317,8 +323,7 @@ def refine_jaw_axis(q: np.ndarray, cloud: np.ndarray, T_flange_tcp: np.ndarray,
     if q.shape != (6,) or not np.all(np.isfinite(q)):
         return q, None, "no finite prediction to refine"
     T = kinematics.fk(q, T_flange_tcp)
-    a = T[:3, 2]
-    off = float(np.degrees(np.arccos(np.clip(-a[2], -1.0, 1.0))))
+    off = _deg_from_down(T)
     if off > cfg.max_down_deg:
         return q, None, f"jaw axis not used: the approach is {off:.0f} deg from straight down"
     pts = np.asarray(cloud, dtype=np.float64).reshape(-1, 3)
@@ -341,10 +346,8 @@ def refine_jaw_axis(q: np.ndarray, cloud: np.ndarray, T_flange_tcp: np.ndarray,
         turn -= math.pi
     elif turn <= -math.pi / 2:
         turn += math.pi
-    c, s_ = math.cos(turn), math.sin(turn)
-    Rz = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
     T_new = T.copy()
-    T_new[:3, :3] = Rz @ T[:3, :3]
+    T_new[:3, :3] = rot_z(turn) @ T[:3, :3]
     try:
         q_new = kinematics.ik_closest(T_new, q, T_flange_tcp)
     except InvalidArgument as exc:
