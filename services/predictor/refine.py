@@ -247,9 +247,17 @@ def refine_side_grasp(q: np.ndarray, cloud: np.ndarray, T_flange_tcp: np.ndarray
                         f"{where} (radius {1000 * fit.radius:.0f} mm)")
 
 
-def _deg_from_down(T: np.ndarray) -> float:
-    """Angle between the TCP's approach (z) and straight down, deg."""
-    return float(np.degrees(np.arccos(np.clip(-T[2, 2], -1.0, 1.0))))
+def _top_down_pose(q: np.ndarray, T_flange_tcp: np.ndarray, max_deg: float, what: str
+                   ) -> tuple[np.ndarray | None, str]:
+    """(TCP pose of ``q``, "") for a finite ``q`` whose approach (TCP z) is within
+    ``max_deg`` of straight down; else (None, why ``what`` is not used)."""
+    if q.shape != (6,) or not np.all(np.isfinite(q)):
+        return None, "no finite prediction to refine"
+    T = kinematics.fk(q, T_flange_tcp)
+    off = float(np.degrees(np.arccos(np.clip(-T[2, 2], -1.0, 1.0))))
+    if off > max_deg:
+        return None, f"{what} not used: the approach is {off:.0f} deg from straight down"
+    return T, ""
 
 
 @dataclass(frozen=True)
@@ -277,12 +285,9 @@ def refine_rim_grasp(q: np.ndarray, cloud: np.ndarray, T_flange_tcp: np.ndarray,
     ``q`` unchanged with the reason it was not (a steep approach, too few rim points, a
     short arc, radius, residual, shift, IK)."""
     q = np.asarray(q, dtype=np.float64)
-    if q.shape != (6,) or not np.all(np.isfinite(q)):
-        return q, None, "no finite prediction to refine"
-    T = kinematics.fk(q, T_flange_tcp)
-    tilt = _deg_from_down(T)
-    if tilt > cfg.max_tilt_deg:
-        return q, None, f"rim not used: the approach is {tilt:.0f} deg from straight down"
+    T, why = _top_down_pose(q, T_flange_tcp, cfg.max_tilt_deg, "rim")
+    if T is None:
+        return q, None, why
     d = T[:2, 0]
     if np.linalg.norm(d) < 1e-6:
         return q, None, "rim not used: the fingers point straight down"
@@ -320,12 +325,9 @@ def refine_jaw_axis(q: np.ndarray, cloud: np.ndarray, T_flange_tcp: np.ndarray,
     grasp that is not top-down, a round footprint (aspect below ``cfg.min_aspect``:
     any turn is as good) or no IK solution."""
     q = np.asarray(q, dtype=np.float64)
-    if q.shape != (6,) or not np.all(np.isfinite(q)):
-        return q, None, "no finite prediction to refine"
-    T = kinematics.fk(q, T_flange_tcp)
-    off = _deg_from_down(T)
-    if off > cfg.max_down_deg:
-        return q, None, f"jaw axis not used: the approach is {off:.0f} deg from straight down"
+    T, why = _top_down_pose(q, T_flange_tcp, cfg.max_down_deg, "jaw axis")
+    if T is None:
+        return q, None, why
     pts = np.asarray(cloud, dtype=np.float64).reshape(-1, 3)
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     if len(pts) == 0:
