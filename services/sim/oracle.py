@@ -28,6 +28,10 @@ Where none of a strategy's grasps is reachable and collision-free (a neighbour i
 way, the edge of the arm's reach), side grasps are tried again at 0.7 and 1.35 x their
 height (not at the first tier's), each turned up to +-80 deg about the object's axis,
 five-finger top-down grasps at more yaws (``FALLBACK_*``); a scene the first tier plans is planned as before.
+A grasp whose open hand touches a neighbouring object on the last half of its approach,
+at the grasp or on the lift ranks after every grasp that does not (in clutter the
+fingers reach round the target into its neighbours); where each first-tier grasp does,
+the fallback tier is tried, and a first-tier grasp is kept unless a fallback one is clear.
 
 Joint angles are by closed-form IK (:func:`eyegrasp.kinematics.ik_closest`), each
 pose closest to the previous one, starting from the arm's current configuration.
@@ -267,15 +271,23 @@ def _free(world, q: np.ndarray) -> bool:
     return True
 
 
-def _path_clear(world, qa: np.ndarray, qb: np.ndarray, n: int = 16, upto: float = 1.0) -> bool:
+def _path_clear(world, qa: np.ndarray, qb: np.ndarray, n: int = 16, upto: float = 1.0,
+                neighbours_of: str | None = None) -> bool:
     """The joint-space path qa -> qb (what MoveJ follows) keeps the robot off the table
-    and off every object up to fraction ``upto`` of the way (sampled at n points)."""
+    and off every object up to fraction ``upto`` of the way (sampled at n points).
+    ``neighbours_of`` a name: off every object but that one (not the table): the hand
+    closes in on its own target, so only the neighbours count."""
     import mujoco
 
     m = world.model
     sd = world._scratch
     robot, static = world._robot_geom, world._static_geom
     obj = world._obj_geom_owner >= 0
+    if neighbours_of is not None:
+        static = np.zeros_like(static)
+        obj = obj & (world._obj_geom_owner != world._obj_names.index(neighbours_of))
+        if not obj.any():
+            return True  # no neighbours
     for u in np.linspace(0.0, upto, n):
         sd.qpos[:] = world.data.qpos
         sd.qpos[world._arm_qadr] = qa + (qb - qa) * u
@@ -301,12 +313,16 @@ def plan_grasp(world, name: str = "target", hand: str | None = None) -> GraspPla
         raise InvalidArgument(f"unknown hand {hand!r}")
     strategy, cands, force, by_opening = _candidates(world, name, hand)
     best = _best_plan(world, name, hand, cands)
-    if best is None:  # none of the first tier: the fallback candidates
-        best = _best_plan(world, name, hand, _candidates(world, name, hand, tier=1)[1])
+    if best is None or best[0]:
+        # none of the first tier, or each touches a neighbour: the fallback candidates
+        # (a first-tier grasp still wins over a fallback one that is no clearer)
+        fallback = _best_plan(world, name, hand, _candidates(world, name, hand, tier=1)[1])
+        if fallback is not None and (best is None or not fallback[0]):
+            best = fallback
     if best is None:
         raise FailedPrecondition(f"no reachable {strategy} grasp of {name!r} for the {hand} hand")
     o = {s.name: s for s in world.object_states()}[name]
-    _, T_base_pregrasp, T_base_grasp, T_lift, T_pa, T_place, T_back, T_ret, qs, qp = best
+    _, _, T_base_pregrasp, T_base_grasp, T_lift, T_pa, T_place, T_back, T_ret, qs, qp = best
     return GraspPlanResult(name, o.object_class, strategy, T_base_pregrasp, T_base_grasp, T_lift, T_pa, T_place,
                            qs[0], qs[1], qs[2], qp[0], qp[1], force, by_opening, T_back, T_ret)
 
@@ -315,7 +331,10 @@ def _best_plan(world, name: str, hand: str, cands: list[tuple[np.ndarray, np.nda
                ) -> tuple | None:
     """The candidate of least joint travel whose whole chain (pre-grasp, grasp, lift,
     above the place, place, back-out) is reachable, within the limits, off the table
-    and collision-free on the way in; None when there is none."""
+    and collision-free on the way in, as ``(blocked, cost, ...)``; ``blocked``: the open
+    hand touches a neighbour (any object but ``name``) somewhere from the pre-grasp to
+    the lift, and such a candidate wins only where every candidate is blocked. None
+    when there is none."""
     T_flange_tcp = hands.T_FLANGE_TCP[hand]
     q0 = world._q_hold.copy()
     o = {s.name: s for s in world.object_states()}[name]
@@ -364,8 +383,12 @@ def _best_plan(world, name: str, hand: str, cands: list[tuple[np.ndarray, np.nda
         # no contact on the way to the pre-grasp, nor on the first half of the approach
         if not (_path_clear(world, q0, qs[0]) and _path_clear(world, qs[0], qs[1], 8, 0.5)):
             continue
-        # cost: joint travel, penalising large wrist-3 turns
+        # cost: joint travel; a grasp whose open hand touches a neighbour on the rest
+        # of the approach, at the grasp or on the lift (the soft hand's fingers, the
+        # jaws: "grasp pose not reached: blocked") ranks after every one that does not
         cost = float(np.linalg.norm(qs[0] - q0) + np.linalg.norm(qp[0] - qs[2]))
-        if best is None or cost < best[0]:
-            best = (cost, T_base_pregrasp, T_base_grasp, T_lift, T_pa, T_place, T_back, T_ret, qs, qp)
+        blocked = not (_path_clear(world, qs[0], qs[1], 8, 1.0, neighbours_of=name)
+                       and _path_clear(world, qs[1], qs[2], 8, 1.0, neighbours_of=name))
+        if best is None or (blocked, cost) < (best[0], best[1]):
+            best = (blocked, cost, T_base_pregrasp, T_base_grasp, T_lift, T_pa, T_place, T_back, T_ret, qs, qp)
     return best

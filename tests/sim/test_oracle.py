@@ -114,3 +114,27 @@ def test_side_approaches_first_tier_and_fallback():
     assert heights == [pytest.approx(0.035), pytest.approx(0.0675)]
     assert max(abs(np.arctan2(np.cross(radial, a)[2], radial @ a)) for _, a in fb) == \
         pytest.approx(1.4, abs=1e-9)
+
+
+def test_in_clutter_a_grasp_clear_of_the_neighbours_wins_over_a_cheaper_blocked_one(world, monkeypatch):
+    """Scene five-finger seed 20, a bottle with three distractors: the candidate of least
+    joint travel touches a neighbour on its way in or up; the plan is one whose open
+    hand is clear of every neighbour from the pre-grasp to the lift."""
+    from services.sim import oracle
+
+    scene = world.reset(seed=20, object="bottle", hand="five_finger", distractors=3)
+    world.movej(scene.observe_q, speed=1.4, acceleration=2.0)
+    p = plan_grasp(world, "target", "five_finger")
+    assert oracle._path_clear(world, p.pregrasp_q, p.grasp_q, 8, 1.0, neighbours_of="target")
+    assert oracle._path_clear(world, p.grasp_q, p.lift_q, 8, 1.0, neighbours_of="target")
+    # the old rule (least joint travel, neighbours not looked at) plans a blocked one
+    real = oracle._path_clear
+
+    def blind(w, qa, qb, n=16, upto=1.0, neighbours_of=None):
+        return True if neighbours_of is not None else real(w, qa, qb, n, upto)
+
+    monkeypatch.setattr(oracle, "_path_clear", blind)
+    cheap = plan_grasp(world, "target", "five_finger")
+    assert not (real(world, cheap.pregrasp_q, cheap.grasp_q, 8, 1.0, neighbours_of="target")
+                and real(world, cheap.grasp_q, cheap.lift_q, 8, 1.0, neighbours_of="target"))
+    assert not np.allclose(cheap.T_grasp, p.T_grasp)
