@@ -33,15 +33,19 @@ __all__ = [
     "CAMERA_HEIGHT",
     "CAMERA_WIDTH",
     "FIVE_FINGER",
+    "FIVE_FINGER_FINGERS",
     "HAND_NAMES",
     "TWO_FINGER",
     "T_FLANGE_CAMERA_DEFAULT",
     "T_FLANGE_TCP",
     "FiveFingerSpec",
+    "HandShape",
     "TwoFingerSpec",
     "camera_intrinsics",
     "hand_kind",
     "hand_name",
+    "open_hand_shapes",
+    "points_in_shapes",
 ]
 
 
@@ -143,6 +147,16 @@ class FiveFingerSpec:
 TWO_FINGER = TwoFingerSpec()
 FIVE_FINGER = FiveFingerSpec()
 
+#: The five-finger hand's fingers: (name, y of the knuckle in the flange frame, m, the
+#: three phalanx lengths, m); the knuckles at the palm's top edge (services/sim/mjcf.py
+#: builds them, :func:`open_hand_shapes` bounds them).
+FIVE_FINGER_FINGERS: tuple[tuple[str, float, tuple[float, float, float]], ...] = (
+    ("index", 0.0315, (0.040, 0.028, 0.024)),
+    ("middle", 0.0105, (0.043, 0.030, 0.024)),
+    ("ring", -0.0105, (0.040, 0.028, 0.023)),
+    ("little", -0.0315, (0.034, 0.024, 0.021)),
+)
+
 #: T_flange_tcp of each hand model (4x4). Keys are :data:`HAND_NAMES` values.
 T_FLANGE_TCP: dict[str, np.ndarray] = {
     # jaws along the flange z; close along flange y (= TCP y)
@@ -215,3 +229,89 @@ def camera_intrinsics(
     """
     f = 0.5 * height / np.tan(0.5 * np.deg2rad(fovy_deg))
     return np.array([[f, 0.0, 0.5 * (width - 1)], [0.0, f, 0.5 * (height - 1)], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class HandShape:
+    """A solid of the open hand in the flange frame: a box (``centre``, ``half``
+    extents, axes along the flange's) or a capsule (the points within ``radius`` of the
+    segment ``a``-``b``)."""
+
+    name: str
+    kind: str  # "box" or "capsule"
+    centre: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    half: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    a: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    b: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    radius: float = 0.0
+
+
+def _box(name: str, lo: tuple[float, float, float], hi: tuple[float, float, float]) -> HandShape:
+    lo_, hi_ = np.asarray(lo), np.asarray(hi)
+    return HandShape(name, "box", tuple((lo_ + hi_) / 2), tuple((hi_ - lo_) / 2))
+
+
+def open_hand_shapes(hand: str) -> tuple[HandShape, ...]:
+    """The open hand, the camera housing beside it and the wrist-3 link it is mounted
+    on, as boxes and capsules in the flange frame, from the dimensions the simulator's
+    MJCF is built from (``services/sim/mjcf.py``; tests/sim/test_hand_volume.py checks
+    that every collision geom of the open hand lies inside, to 1 mm). What a grasp's
+    clearance from neighbouring objects is measured against
+    (services/predictor/clearance.py).
+
+    ``"two_finger"``: the body (42 x 72 mm, flange to the jaw guide) and the two fingers
+    with the jaws open (their inner pad faces ``aperture_max`` apart). ``"five_finger"``:
+    the wrist, the palm, the four open fingers as one slab (knuckles to tips) and the
+    thumb's two phalanges resting 30 deg out of the palm plane (their capsules 2 mm
+    thicker than the MJCF's: the sprung thumb sags a few degrees at rest)."""
+    wrist3 = HandShape("wrist_3", "capsule", a=(0.0, 0.0, -0.062), b=(0.0, 0.0, -0.002), radius=0.042)
+    camera = _box("camera", (-0.103, -0.046, 0.001), (-0.072, 0.046, 0.031))
+    if hand == "two_finger":
+        s = TWO_FINGER
+        L, fl = s.body_length, s.finger_length
+        inner = s.aperture_max / 2
+        out = inner + 0.004 + 0.008  # pad and finger thickness (mjcf: pad_t, fing_t)
+        w = s.pad_width / 2
+        return (wrist3, camera,
+                _box("body", (-0.021, -0.036, 0.0), (0.021, 0.036, L)),
+                _box("finger_left", (-w, inner, L), (w, out, L + fl)),
+                _box("finger_right", (-w, -out, L), (w, -inner, L + fl)))
+    if hand == "five_finger":
+        f = FIVE_FINGER
+        w0, pl, pw, pt = f.wrist_length, f.palm_length, f.palm_width, f.palm_thickness
+        knuckle = w0 + pl
+        r = 0.0095  # finger capsule radius (mjcf)
+        beta = np.radians(30.0)
+        d0 = np.array([np.sin(beta), 0.0, -np.cos(beta)])  # the thumb's rest direction
+        base = np.array([pt / 2, 0.012, w0 + 0.022])
+        return (wrist3, camera,
+                _box("wrist", (-0.032, -0.032, 0.0), (0.032, 0.032, w0)),
+                _box("palm", (-pt / 2, -pw / 2, w0), (pt / 2, pw / 2, knuckle)),
+                # each finger straight from its knuckle (4 mm in front of the palm's
+                # mid-plane), 4 mm thicker: the sprung fingers sag towards the palm at rest
+                *(HandShape(f"finger_{name}", "capsule", a=(0.004, y, knuckle),
+                            b=(0.004, y, knuckle + sum(lengths) - 0.6 * r), radius=r + 0.004)
+                  for name, y, lengths in FIVE_FINGER_FINGERS),
+                HandShape("thumb_0", "capsule", a=tuple(base), b=tuple(base + 0.036 * d0), radius=0.0125),
+                HandShape("thumb_1", "capsule", a=tuple(base + 0.042 * d0), b=tuple(base + 0.070 * d0),
+                          radius=0.0125))
+    raise ValueError(f"unknown hand {hand!r}: expected 'two_finger' or 'five_finger'")
+
+
+def points_in_shapes(points: np.ndarray, shapes: tuple[HandShape, ...], margin: float = 0.0) -> np.ndarray:
+    """Boolean mask (N,) of the ``points`` (N, 3, flange frame) inside any of the
+    ``shapes`` grown by ``margin``."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    inside = np.zeros(len(p), dtype=bool)
+    for sh in shapes:
+        if sh.kind == "box":
+            inside |= np.all(np.abs(p - np.asarray(sh.centre)) <= np.asarray(sh.half) + margin, axis=1)
+        elif sh.kind == "capsule":
+            a, b = np.asarray(sh.a), np.asarray(sh.b)
+            ab = b - a
+            t = np.clip((p - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+            d = np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
+            inside |= d <= sh.radius + margin
+        else:
+            raise ValueError(f"unknown shape kind {sh.kind!r}")
+    return inside

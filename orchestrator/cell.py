@@ -123,6 +123,9 @@ class CloudReading:
     raw_points: int
     score: float = 1.0
     detector: str = ""  # the perception detector that found it ("ground_truth", ...)
+    #: the clouds (base frame) of the capture's other detections: what the grasp must
+    #: keep clear of (PredictRequest.obstacles)
+    neighbours: tuple[np.ndarray, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -115,11 +115,15 @@ def _cloud(name: str, object_class: str | None
             raise CallError(name, "FAILED_PRECONDITION", f"no {object_class or 'object'} detected")
         best = max(objs, key=lambda o: o.detection.score)
         xyz = convert.cloud_from_proto(best.cloud, expected_frame="base")
+        # every other detection is a neighbour to keep clear of (the response's
+        # neighbours and the other objects of the class)
+        others = [o for o in list(r.objects) + list(r.neighbours) if o.cloud_id != best.cloud_id]
+        neighbours = tuple(convert.cloud_from_proto(o.cloud, expected_frame="base") for o in others)
         return CloudReading(cloud_id=best.cloud_id, xyz=xyz,
                             object_class=CLASS_FROM_PROTO.get(best.detection.object_class, "other"),
                             centroid=convert.vector_from_proto(best.centroid),
                             raw_points=int(best.raw_points), score=float(best.detection.score),
-                            detector=best.detection.detector)
+                            detector=best.detection.detector, neighbours=neighbours)
     return conv
 
 
@@ -321,6 +325,8 @@ class GrpcCell:
             else common_pb2.OBJECT_CLASS_UNSPECIFIED)
         if object_name:
             req.object_name = object_name
+        else:  # a network's or baseline's pick: the neighbours too (obstacles of the grasp)
+            req.include_neighbours = True
         if getattr(self, "_trial_seed", None) is not None:  # set by reset
             req.seed = self._trial_seed * 1000 + self._captures
             self._captures += 1
@@ -340,6 +346,8 @@ class GrpcCell:
             req.cloud_id = cloud.cloud_id
         if current is not None and np.all(np.isfinite(current)):
             req.current.CopyFrom(convert.joints_to_proto(current))
+        for nb in cloud.neighbours:
+            req.obstacles.append(convert.cloud_to_proto(nb, "base"))
         return self._start("predictor.Predict", self.predictor.Predict, req, timeout, _prediction)
 
     def plan_grasp(self, *, timeout: float):

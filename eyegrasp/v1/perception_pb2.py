@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 from eyegrasp.v1 import common_pb2 as eyegrasp_dot_v1_dot_common__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1c\x65yegrasp/v1/perception.proto\x12\x0b\x65yegrasp.v1\x1a\x18\x65yegrasp/v1/common.proto\"\xc5\x01\n\x0e\x43\x61ptureRequest\x12.\n\x0cobject_class\x18\x01 \x01(\x0e\x32\x18.eyegrasp.v1.ObjectClass\x12\x12\n\nnum_points\x18\x02 \x01(\r\x12\x15\n\rinclude_frame\x18\x03 \x01(\x08\x12\x12\n\nno_publish\x18\x04 \x01(\x08\x12\x11\n\x04seed\x18\x05 \x01(\x04H\x00\x88\x01\x01\x12\x13\n\x0bobject_name\x18\x06 \x01(\t\x12\x13\n\x0bmax_objects\x18\x07 \x01(\rB\x07\n\x05_seed\"\xa1\x01\n\tDetection\x12\x1f\n\x03\x62ox\x18\x01 \x01(\x0b\x32\x12.eyegrasp.v1.Box2D\x12.\n\x0cobject_class\x18\x02 \x01(\x0e\x32\x18.eyegrasp.v1.ObjectClass\x12\r\n\x05score\x18\x03 \x01(\x01\x12\r\n\x05label\x18\x04 \x01(\t\x12\x10\n\x08\x64\x65tector\x18\x05 \x01(\t\x12\x13\n\x0bobject_name\x18\x06 \x01(\t\"M\n\x10SkippedDetection\x12)\n\tdetection\x18\x01 \x01(\x0b\x32\x16.eyegrasp.v1.Detection\x12\x0e\n\x06reason\x18\x02 \x01(\t\"\xd7\x01\n\x0bObjectCloud\x12\x10\n\x08\x63loud_id\x18\x01 \x01(\t\x12)\n\tdetection\x18\x02 \x01(\x0b\x32\x16.eyegrasp.v1.Detection\x12&\n\x05\x63loud\x18\x03 \x01(\x0b\x32\x17.eyegrasp.v1.PointCloud\x12&\n\x08\x63\x65ntroid\x18\x04 \x01(\x0b\x32\x14.eyegrasp.v1.Vector3\x12\x12\n\nraw_points\x18\x05 \x01(\r\x12\'\n\x06joints\x18\x06 \x01(\x0b\x32\x17.eyegrasp.v1.JointState\"\xe4\x01\n\x0f\x43\x61ptureResponse\x12#\n\x06header\x18\x01 \x01(\x0b\x32\x13.eyegrasp.v1.Header\x12)\n\x07objects\x18\x02 \x03(\x0b\x32\x18.eyegrasp.v1.ObjectCloud\x12%\n\x05\x66rame\x18\x03 \x01(\x0b\x32\x16.eyegrasp.v1.RGBDFrame\x12\x14\n\x0c\x63\x61pture_time\x18\x04 \x01(\x01\x12\x14\n\x0cprocess_time\x18\x05 \x01(\x01\x12.\n\x07skipped\x18\x06 \x03(\x0b\x32\x1d.eyegrasp.v1.SkippedDetection\"#\n\x0fGetCloudRequest\x12\x10\n\x08\x63loud_id\x18\x01 \x01(\t2\x9d\x01\n\x11PerceptionService\x12\x44\n\x07\x43\x61pture\x12\x1b.eyegrasp.v1.CaptureRequest\x1a\x1c.eyegrasp.v1.CaptureResponse\x12\x42\n\x08GetCloud\x12\x1c.eyegrasp.v1.GetCloudRequest\x1a\x18.eyegrasp.v1.ObjectCloudb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1c\x65yegrasp/v1/perception.proto\x12\x0b\x65yegrasp.v1\x1a\x18\x65yegrasp/v1/common.proto\"\xe1\x01\n\x0e\x43\x61ptureRequest\x12.\n\x0cobject_class\x18\x01 \x01(\x0e\x32\x18.eyegrasp.v1.ObjectClass\x12\x12\n\nnum_points\x18\x02 \x01(\r\x12\x15\n\rinclude_frame\x18\x03 \x01(\x08\x12\x12\n\nno_publish\x18\x04 \x01(\x08\x12\x11\n\x04seed\x18\x05 \x01(\x04H\x00\x88\x01\x01\x12\x13\n\x0bobject_name\x18\x06 \x01(\t\x12\x13\n\x0bmax_objects\x18\x07 \x01(\r\x12\x1a\n\x12include_neighbours\x18\x08 \x01(\x08\x42\x07\n\x05_seed\"\xa1\x01\n\tDetection\x12\x1f\n\x03\x62ox\x18\x01 \x01(\x0b\x32\x12.eyegrasp.v1.Box2D\x12.\n\x0cobject_class\x18\x02 \x01(\x0e\x32\x18.eyegrasp.v1.ObjectClass\x12\r\n\x05score\x18\x03 \x01(\x01\x12\r\n\x05label\x18\x04 \x01(\t\x12\x10\n\x08\x64\x65tector\x18\x05 \x01(\t\x12\x13\n\x0bobject_name\x18\x06 \x01(\t\"M\n\x10SkippedDetection\x12)\n\tdetection\x18\x01 \x01(\x0b\x32\x16.eyegrasp.v1.Detection\x12\x0e\n\x06reason\x18\x02 \x01(\t\"\xd7\x01\n\x0bObjectCloud\x12\x10\n\x08\x63loud_id\x18\x01 \x01(\t\x12)\n\tdetection\x18\x02 \x01(\x0b\x32\x16.eyegrasp.v1.Detection\x12&\n\x05\x63loud\x18\x03 \x01(\x0b\x32\x17.eyegrasp.v1.PointCloud\x12&\n\x08\x63\x65ntroid\x18\x04 \x01(\x0b\x32\x14.eyegrasp.v1.Vector3\x12\x12\n\nraw_points\x18\x05 \x01(\r\x12\'\n\x06joints\x18\x06 \x01(\x0b\x32\x17.eyegrasp.v1.JointState\"\x92\x02\n\x0f\x43\x61ptureResponse\x12#\n\x06header\x18\x01 \x01(\x0b\x32\x13.eyegrasp.v1.Header\x12)\n\x07objects\x18\x02 \x03(\x0b\x32\x18.eyegrasp.v1.ObjectCloud\x12%\n\x05\x66rame\x18\x03 \x01(\x0b\x32\x16.eyegrasp.v1.RGBDFrame\x12\x14\n\x0c\x63\x61pture_time\x18\x04 \x01(\x01\x12\x14\n\x0cprocess_time\x18\x05 \x01(\x01\x12.\n\x07skipped\x18\x06 \x03(\x0b\x32\x1d.eyegrasp.v1.SkippedDetection\x12,\n\nneighbours\x18\x07 \x03(\x0b\x32\x18.eyegrasp.v1.ObjectCloud\"#\n\x0fGetCloudRequest\x12\x10\n\x08\x63loud_id\x18\x01 \x01(\t2\x9d\x01\n\x11PerceptionService\x12\x44\n\x07\x43\x61pture\x12\x1b.eyegrasp.v1.CaptureRequest\x1a\x1c.eyegrasp.v1.CaptureResponse\x12\x42\n\x08GetCloud\x12\x1c.eyegrasp.v1.GetCloudRequest\x1a\x18.eyegrasp.v1.ObjectCloudb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -33,17 +33,17 @@ _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'eyegrasp.v1.perception_pb2'
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_CAPTUREREQUEST']._serialized_start=72
-  _globals['_CAPTUREREQUEST']._serialized_end=269
-  _globals['_DETECTION']._serialized_start=272
-  _globals['_DETECTION']._serialized_end=433
-  _globals['_SKIPPEDDETECTION']._serialized_start=435
-  _globals['_SKIPPEDDETECTION']._serialized_end=512
-  _globals['_OBJECTCLOUD']._serialized_start=515
-  _globals['_OBJECTCLOUD']._serialized_end=730
-  _globals['_CAPTURERESPONSE']._serialized_start=733
-  _globals['_CAPTURERESPONSE']._serialized_end=961
-  _globals['_GETCLOUDREQUEST']._serialized_start=963
-  _globals['_GETCLOUDREQUEST']._serialized_end=998
-  _globals['_PERCEPTIONSERVICE']._serialized_start=1001
-  _globals['_PERCEPTIONSERVICE']._serialized_end=1158
+  _globals['_CAPTUREREQUEST']._serialized_end=297
+  _globals['_DETECTION']._serialized_start=300
+  _globals['_DETECTION']._serialized_end=461
+  _globals['_SKIPPEDDETECTION']._serialized_start=463
+  _globals['_SKIPPEDDETECTION']._serialized_end=540
+  _globals['_OBJECTCLOUD']._serialized_start=543
+  _globals['_OBJECTCLOUD']._serialized_end=758
+  _globals['_CAPTURERESPONSE']._serialized_start=761
+  _globals['_CAPTURERESPONSE']._serialized_end=1035
+  _globals['_GETCLOUDREQUEST']._serialized_start=1037
+  _globals['_GETCLOUDREQUEST']._serialized_end=1072
+  _globals['_PERCEPTIONSERVICE']._serialized_start=1075
+  _globals['_PERCEPTIONSERVICE']._serialized_end=1232
 # @@protoc_insertion_point(module_scope)

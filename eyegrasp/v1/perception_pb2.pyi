@@ -8,7 +8,7 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class CaptureRequest(_message.Message):
-    __slots__ = ("object_class", "num_points", "include_frame", "no_publish", "seed", "object_name", "max_objects")
+    __slots__ = ("object_class", "num_points", "include_frame", "no_publish", "seed", "object_name", "max_objects", "include_neighbours")
     OBJECT_CLASS_FIELD_NUMBER: _ClassVar[int]
     NUM_POINTS_FIELD_NUMBER: _ClassVar[int]
     INCLUDE_FRAME_FIELD_NUMBER: _ClassVar[int]
@@ -16,6 +16,7 @@ class CaptureRequest(_message.Message):
     SEED_FIELD_NUMBER: _ClassVar[int]
     OBJECT_NAME_FIELD_NUMBER: _ClassVar[int]
     MAX_OBJECTS_FIELD_NUMBER: _ClassVar[int]
+    INCLUDE_NEIGHBOURS_FIELD_NUMBER: _ClassVar[int]
     object_class: _common_pb2.ObjectClass
     num_points: int
     include_frame: bool
@@ -23,7 +24,8 @@ class CaptureRequest(_message.Message):
     seed: int
     object_name: str
     max_objects: int
-    def __init__(self, object_class: _Optional[_Union[_common_pb2.ObjectClass, str]] = ..., num_points: _Optional[int] = ..., include_frame: _Optional[bool] = ..., no_publish: _Optional[bool] = ..., seed: _Optional[int] = ..., object_name: _Optional[str] = ..., max_objects: _Optional[int] = ...) -> None: ...
+    include_neighbours: bool
+    def __init__(self, object_class: _Optional[_Union[_common_pb2.ObjectClass, str]] = ..., num_points: _Optional[int] = ..., include_frame: _Optional[bool] = ..., no_publish: _Optional[bool] = ..., seed: _Optional[int] = ..., object_name: _Optional[str] = ..., max_objects: _Optional[int] = ..., include_neighbours: _Optional[bool] = ...) -> None: ...
 
 class Detection(_message.Message):
     __slots__ = ("box", "object_class", "score", "label", "detector", "object_name")
@@ -66,20 +68,22 @@ class ObjectCloud(_message.Message):
     def __init__(self, cloud_id: _Optional[str] = ..., detection: _Optional[_Union[Detection, _Mapping]] = ..., cloud: _Optional[_Union[_common_pb2.PointCloud, _Mapping]] = ..., centroid: _Optional[_Union[_common_pb2.Vector3, _Mapping]] = ..., raw_points: _Optional[int] = ..., joints: _Optional[_Union[_common_pb2.JointState, _Mapping]] = ...) -> None: ...
 
 class CaptureResponse(_message.Message):
-    __slots__ = ("header", "objects", "frame", "capture_time", "process_time", "skipped")
+    __slots__ = ("header", "objects", "frame", "capture_time", "process_time", "skipped", "neighbours")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     OBJECTS_FIELD_NUMBER: _ClassVar[int]
     FRAME_FIELD_NUMBER: _ClassVar[int]
     CAPTURE_TIME_FIELD_NUMBER: _ClassVar[int]
     PROCESS_TIME_FIELD_NUMBER: _ClassVar[int]
     SKIPPED_FIELD_NUMBER: _ClassVar[int]
+    NEIGHBOURS_FIELD_NUMBER: _ClassVar[int]
     header: _common_pb2.Header
     objects: _containers.RepeatedCompositeFieldContainer[ObjectCloud]
     frame: _common_pb2.RGBDFrame
     capture_time: float
     process_time: float
     skipped: _containers.RepeatedCompositeFieldContainer[SkippedDetection]
-    def __init__(self, header: _Optional[_Union[_common_pb2.Header, _Mapping]] = ..., objects: _Optional[_Iterable[_Union[ObjectCloud, _Mapping]]] = ..., frame: _Optional[_Union[_common_pb2.RGBDFrame, _Mapping]] = ..., capture_time: _Optional[float] = ..., process_time: _Optional[float] = ..., skipped: _Optional[_Iterable[_Union[SkippedDetection, _Mapping]]] = ...) -> None: ...
+    neighbours: _containers.RepeatedCompositeFieldContainer[ObjectCloud]
+    def __init__(self, header: _Optional[_Union[_common_pb2.Header, _Mapping]] = ..., objects: _Optional[_Iterable[_Union[ObjectCloud, _Mapping]]] = ..., frame: _Optional[_Union[_common_pb2.RGBDFrame, _Mapping]] = ..., capture_time: _Optional[float] = ..., process_time: _Optional[float] = ..., skipped: _Optional[_Iterable[_Union[SkippedDetection, _Mapping]]] = ..., neighbours: _Optional[_Iterable[_Union[ObjectCloud, _Mapping]]] = ...) -> None: ...
 
 class GetCloudRequest(_message.Message):
     __slots__ = ("cloud_id",)

@@ -29,20 +29,22 @@ GRIP_MODE_CLOSE: GripMode
 GRIP_MODE_OPEN: GripMode
 
 class PredictRequest(_message.Message):
-    __slots__ = ("cloud", "cloud_id", "object_class", "hand", "model", "current")
+    __slots__ = ("cloud", "cloud_id", "object_class", "hand", "model", "current", "obstacles")
     CLOUD_FIELD_NUMBER: _ClassVar[int]
     CLOUD_ID_FIELD_NUMBER: _ClassVar[int]
     OBJECT_CLASS_FIELD_NUMBER: _ClassVar[int]
     HAND_FIELD_NUMBER: _ClassVar[int]
     MODEL_FIELD_NUMBER: _ClassVar[int]
     CURRENT_FIELD_NUMBER: _ClassVar[int]
+    OBSTACLES_FIELD_NUMBER: _ClassVar[int]
     cloud: _common_pb2.PointCloud
     cloud_id: str
     object_class: _common_pb2.ObjectClass
     hand: _common_pb2.GripperKind
     model: ModelKind
     current: _common_pb2.JointState
-    def __init__(self, cloud: _Optional[_Union[_common_pb2.PointCloud, _Mapping]] = ..., cloud_id: _Optional[str] = ..., object_class: _Optional[_Union[_common_pb2.ObjectClass, str]] = ..., hand: _Optional[_Union[_common_pb2.GripperKind, str]] = ..., model: _Optional[_Union[ModelKind, str]] = ..., current: _Optional[_Union[_common_pb2.JointState, _Mapping]] = ...) -> None: ...
+    obstacles: _containers.RepeatedCompositeFieldContainer[_common_pb2.PointCloud]
+    def __init__(self, cloud: _Optional[_Union[_common_pb2.PointCloud, _Mapping]] = ..., cloud_id: _Optional[str] = ..., object_class: _Optional[_Union[_common_pb2.ObjectClass, str]] = ..., hand: _Optional[_Union[_common_pb2.GripperKind, str]] = ..., model: _Optional[_Union[ModelKind, str]] = ..., current: _Optional[_Union[_common_pb2.JointState, _Mapping]] = ..., obstacles: _Optional[_Iterable[_Union[_common_pb2.PointCloud, _Mapping]]] = ...) -> None: ...
 
 class Validation(_message.Message):
     __slots__ = ("ok", "reasons", "fk_tcp_error", "tcp_height")

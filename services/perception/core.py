@@ -47,6 +47,9 @@ class CaptureResult:
     skipped: list[tuple[Detection, str]] = field(default_factory=list)
     capture_time: float = 0.0
     process_time: float = 0.0
+    #: with ``include_neighbours``: the clouds of the other detections (not cached,
+    #: not published)
+    neighbours: list[ObjectCloudResult] = field(default_factory=list)
 
 
 def choose(detections: list[Detection], object_class: str | None = None,
@@ -78,9 +81,13 @@ class Perception:
 
     def capture(self, object_class: str | None = None, num_points: int | None = None,
                 seed: int | None = None, publish: bool = True,
-                object_name: str = "", max_objects: int = 0) -> CaptureResult:
+                object_name: str = "", max_objects: int = 0,
+                include_neighbours: bool = False) -> CaptureResult:
         """One frame -> object clouds of the detections of ``object_class`` (None = any),
         best first (:func:`choose`); at most ``max_objects`` (0 = all) of them.
+        ``include_neighbours``: also the clouds of every other detection (what a grasp of
+        the first must keep clear of), sampled after the objects' (so those are the
+        same either way); a neighbour whose cloud cannot be built is left out.
         ``object_name`` filters by the sim's object name and only with the
         ``ground_truth`` detector (the oracle-perception ablation); detectors that see
         for themselves ignore it and choose by class and score."""
@@ -137,6 +144,19 @@ class Perception:
                 reasons = "; ".join(f"{d.object_class} at {tuple(round(b) for b in d.box)}: {r}"
                                     for d, r in skipped)
                 raise FailedPrecondition(f"no object cloud could be built: {reasons}")
+            neighbours = []
+            if include_neighbours:
+                taken = {id(d) for d in wanted}
+                for k, det in enumerate(d for d in detections if id(d) not in taken):
+                    try:
+                        res = object_cloud(frame, det.box, params, rng, det.mask)
+                    except FailedPrecondition:
+                        continue  # outside the chop box, too few points: nothing to avoid
+                    neighbours.append(ObjectCloudResult(
+                        cloud_id=f"{self._token}-{seq}-n{k}", detection=det, xyz=res.xyz,
+                        centroid=res.centroid, raw_points=res.raw_points,
+                        joints=None if frame.joints is None else np.array(frame.joints, float),
+                        stamp=frame.stamp, seq=seq))
             t2 = time.perf_counter()
         with self._cache_lock:
             for o in objects:
@@ -154,7 +174,7 @@ class Perception:
                     pub(objects)
                 except Exception:  # a stream failure must not fail Capture
                     log.exception("publishing clouds failed")
-        return CaptureResult(frame, objects, skipped, t1 - t0, t2 - t1)
+        return CaptureResult(frame, objects, skipped, t1 - t0, t2 - t1, neighbours)
 
     def get(self, cloud_id: str) -> ObjectCloudResult:
         with self._cache_lock:

@@ -46,7 +46,8 @@ class PerceptionServicer(perception_pb2_grpc.PerceptionServiceServicer):
             res = self.engine.capture(cls, request.num_points or None, seed,
                                       publish=not request.no_publish,
                                       object_name=request.object_name,
-                                      max_objects=request.max_objects)
+                                      max_objects=request.max_objects,
+                                      include_neighbours=request.include_neighbours)
         except Unavailable:
             self.health.set_serving(False)
             raise
@@ -55,6 +56,7 @@ class PerceptionServicer(perception_pb2_grpc.PerceptionServiceServicer):
             header=convert.header("base", res.frame.stamp, res.frame.seq),
             capture_time=res.capture_time, process_time=res.process_time)
         resp.objects.extend(object_cloud_to_proto(o) for o in res.objects)
+        resp.neighbours.extend(object_cloud_to_proto(o) for o in res.neighbours)
         resp.skipped.extend(perception_pb2.SkippedDetection(detection=detection_to_proto(d),
                                                             reason=r) for d, r in res.skipped)
         if request.include_frame:

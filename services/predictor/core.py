@@ -13,7 +13,9 @@ off: the network's grasp as it is), a bottle's side grasp onto the axis fitted t
 cloud (``refine_side``), a five-finger rim grasp of a bowl to where the oracle holds the
 rim (``refine_rim``), a two-finger top-down grasp of an ``other`` object turned so its
 jaws close across the cloud's narrow axis (``refine_jaws``); validation runs on the
-grasp that is returned.
+grasp that is returned. A request with ``obstacles`` (the neighbours' points) gets a
+joint grasp turned about the object's axis until its open hand meets the fewest of them,
+each turn refined and validated as above (:mod:`clearance`, option ``clearance``).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from eyegrasp.hands import T_FLANGE_TCP
 from eyegrasp.vocabulary import HANDS, MODEL_KINDS, OBJECT_CLASSES
 from services.predictor import registry
 from services.predictor.checkpoint import LoadedModel, load_network
+from services.predictor.clearance import clear_grasp
 from services.predictor.refine import (
     refine_inside_grasp,
     refine_jaw_axis,
@@ -63,6 +66,9 @@ class Request:
     hand: str
     kind: str | None = None  # None: the registry's preference for the hand
     current: np.ndarray | None = None
+    #: points of the neighbouring objects (M, 3, base frame; the capture's other
+    #: detections), or None: the grasp is turned clear of them (clearance.py)
+    obstacles: np.ndarray | None = None
 
 
 @dataclass
@@ -93,8 +99,10 @@ class Predictor:
         refine_side: bool = True,
         refine_rim: bool = True,
         refine_jaws: bool = True,
+        clearance: bool = True,
     ) -> None:
         self.models = list(models)
+        self.clearance = clearance
         self.refine_inside = refine_inside
         self.refine_side = refine_side
         self.refine_rim = refine_rim
@@ -116,12 +124,13 @@ class Predictor:
         refine_side: bool = True,
         refine_rim: bool = True,
         refine_jaws: bool = True,
+        clearance: bool = True,
     ) -> Predictor:
         ents, prefs = registry.entries(path)
         if not ents:
             raise FailedPrecondition(f"the registry {path} lists no models; run `eyegrasp train --all`")
         return cls([load_network(e.checkpoint, device) for e in ents], prefs, validation, output,
-                   refine_inside, refine_side, refine_rim, refine_jaws)
+                   refine_inside, refine_side, refine_rim, refine_jaws, clearance)
 
     # --- selection ------------------------------------------------------------------------
     def select(self, object_class: str, hand: str, kind: str | None = None) -> LoadedModel:
@@ -155,17 +164,38 @@ class Predictor:
         opening = bool(p_open is not None and p_open >= 0.5)
         closing = bool(p_open is None or p_open < 0.5)
         if model.output == "joints":
+            def refine(qx: np.ndarray) -> tuple[np.ndarray, str]:
+                if self.refine_inside and opening:
+                    return refine_inside_grasp(qx, ctx["cloud"], T_flange_tcp)[::2]
+                if self.refine_side and req.object_class == "bottle" and closing:
+                    return refine_side_grasp(qx, ctx["cloud"], T_flange_tcp,
+                                             SIDE_STANDOFF[req.hand])[::2]
+                if self.refine_rim and req.object_class == "bowl" and req.hand == "five_finger" and closing:
+                    return refine_rim_grasp(qx, ctx["cloud"], T_flange_tcp,
+                                            _hands.FIVE_FINGER.rim_tcp_inside)[::2]
+                if self.refine_jaws and req.object_class == "other" and req.hand == "two_finger" and closing:
+                    return refine_jaw_axis(qx, ctx["cloud"], T_flange_tcp)[::2]
+                return qx, ""
+
             q = y.copy()
-            if self.refine_inside and opening:
-                q, _, refinement = refine_inside_grasp(q, ctx["cloud"], T_flange_tcp)
-            elif self.refine_side and req.object_class == "bottle" and closing:
-                q, _, refinement = refine_side_grasp(q, ctx["cloud"], T_flange_tcp,
-                                                     SIDE_STANDOFF[req.hand])
-            elif self.refine_rim and req.object_class == "bowl" and req.hand == "five_finger" and closing:
-                q, _, refinement = refine_rim_grasp(q, ctx["cloud"], T_flange_tcp,
-                                                    _hands.FIVE_FINGER.rim_tcp_inside)
-            elif self.refine_jaws and req.object_class == "other" and req.hand == "two_finger" and closing:
-                q, _, refinement = refine_jaw_axis(q, ctx["cloud"], T_flange_tcp)
+            if self.clearance and req.obstacles is not None and len(req.obstacles):
+                # turned about the object's axis, clear of the neighbours (clearance.py);
+                # each candidate refined as the grasp would be, and validated
+                pivot = None
+                if req.hand == "five_finger" and req.object_class == "bowl":
+                    c = ctx["cloud"].reshape(-1, 3)
+                    pivot = (c[:, :2].min(axis=0) + c[:, :2].max(axis=0)) / 2  # a rim grasp's TCP is near the rim
+                cl = clear_grasp(q, req.obstacles, ctx["cloud"], req.hand, T_flange_tcp, pivot_xy=pivot,
+                                 finish=lambda qx: refine(qx)[0],
+                                 accept=lambda qx: validate(qx, None, req.hand, self.validation, **ctx,
+                                                            grip_by_opening=opening).ok)
+                q = cl.raw
+                clear_note = cl.note
+            else:
+                clear_note = ""
+            q, refinement = refine(q)
+            if clear_note:
+                refinement = "; ".join(x for x in (refinement, f"clearance: {clear_note}") if x)
             tcp = kinematics.fk(q, T_flange_tcp) if np.all(np.isfinite(q)) else np.full((4, 4), np.nan)
             val = validate(q, None, req.hand, self.validation, **ctx, grip_by_opening=opening)
         else:
@@ -213,6 +243,8 @@ class Predictor:
                     raise InvalidArgument(f"cloud must have shape (N, 3), got {np.shape(r.cloud)}")
                 clouds.append(m.check_clouds(r.cloud)[0])
                 self._check_current(r)
+                if r.obstacles is not None and (np.ndim(r.obstacles) != 2 or np.shape(r.obstacles)[1] != 3):
+                    raise InvalidArgument(f"obstacles must have shape (M, 3), got {np.shape(r.obstacles)}")
             except (InvalidArgument, FailedPrecondition) as exc:
                 if len(requests) > 1:
                     raise type(exc)(f"request {i}: {exc}") from exc

@@ -56,6 +56,10 @@ KIND_NAMES = MODEL_KIND_FROM_PROTO
 KIND_ENUMS = MODEL_KIND_TO_PROTO
 
 
+#: The most neighbour points a request may carry (PredictRequest.obstacles, all clouds).
+MAX_OBSTACLE_POINTS = 100_000
+
+
 @dataclass
 class PredictorOptions:
     """``[services.predictor.options]`` (all defaults work for the sim cell)."""
@@ -85,6 +89,7 @@ class PredictorOptions:
     refine_side: bool = True  # move bottle side grasps onto the cloud's axis (refine.py)
     refine_rim: bool = True  # move five-finger bowl rim grasps to the rim fitted to the cloud
     refine_jaws: bool = True  # turn two-finger top-down grasps of `other` across the cloud's narrow axis
+    clearance: bool = True  # turn a grasp whose open hand meets the request's obstacles (clearance.py)
 
 
 def class_name(value: int) -> str:
@@ -209,7 +214,22 @@ class PredictorServicer(predictor_pb2_grpc.PredictorServiceServicer):
         current = None
         if req.HasField("current") and len(req.current.position):
             current = joints_from_proto(req.current)
-        return Request(cloud, class_name(cls_value), hand, kind_name(req.model), current)
+        obstacles = None
+        if len(req.obstacles):
+            parts = []
+            for k, pc in enumerate(req.obstacles):
+                if pc.header.frame_id not in ("", "base"):
+                    raise InvalidArgument(f"obstacles[{k}] must be in the base frame, got frame_id "
+                                          f"{pc.header.frame_id!r}")
+                try:
+                    parts.append(cloud_from_proto(pc, min_points=0, max_points=MAX_OBSTACLE_POINTS))
+                except (InvalidArgument, ResourceExhausted) as exc:
+                    raise type(exc)(f"obstacles[{k}]: {exc}") from None
+            obstacles = np.concatenate(parts)
+            if len(obstacles) > MAX_OBSTACLE_POINTS:
+                raise ResourceExhausted(f"obstacles have {len(obstacles)} points in all, at most "
+                                        f"{MAX_OBSTACLE_POINTS} accepted")
+        return Request(cloud, class_name(cls_value), hand, kind_name(req.model), current, obstacles)
 
     def Predict(
         self, request: predictor_pb2.PredictRequest, context: grpc.ServicerContext
@@ -301,7 +321,8 @@ def build(ctx: ServiceContext) -> Bundle:
         predictor = Predictor.from_registry(reg, device=opts.device, validation=val, output=opts.output,
                                             refine_inside=opts.refine_inside,
                                             refine_side=opts.refine_side,
-                                            refine_rim=opts.refine_rim, refine_jaws=opts.refine_jaws)
+                                            refine_rim=opts.refine_rim, refine_jaws=opts.refine_jaws,
+                                            clearance=opts.clearance)
         if opts.warmup:
             predictor.warmup()
     except FailedPrecondition as exc:

@@ -146,12 +146,7 @@ def _two_finger_xml() -> tuple[str, str, str, str]:
 
 
 #: Finger layout of the five-finger hand: (name, y of the knuckle, phalanx lengths).
-_FINGERS = (
-    ("index", 0.0315, (0.040, 0.028, 0.024)),
-    ("middle", 0.0105, (0.043, 0.030, 0.024)),
-    ("ring", -0.0105, (0.040, 0.028, 0.023)),
-    ("little", -0.0315, (0.034, 0.024, 0.021)),
-)
+_FINGERS = hands.FIVE_FINGER_FINGERS
 _FINGER_RANGES = (1.55, 1.65, 1.35)
 _THUMB_RANGES = (1.9, 1.2)
 FIVE_FINGER_STIFFNESS = 0.25  # N m / rad per joint (sprung towards open)

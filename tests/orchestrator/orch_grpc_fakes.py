@@ -102,6 +102,7 @@ class Gripper(gripper_pb2_grpc.GripperServiceServicer):
 class Perception(perception_pb2_grpc.PerceptionServiceServicer):
     def __init__(self, s: Script) -> None:
         self.s = s
+        self.requests: list[Any] = []
 
     def Capture(self, request, context):
         self.s.enter("Capture", context)
@@ -110,7 +111,15 @@ class Perception(perception_pb2_grpc.PerceptionServiceServicer):
             cloud_id="cloud-1", cloud=convert.cloud_to_proto(xyz, "base"),
             detection=perception_pb2.Detection(object_class=request.object_class, score=0.9),
             centroid=convert.vector_to_proto(xyz.mean(0)), raw_points=8000)
-        return perception_pb2.CaptureResponse(objects=[obj])
+        self.requests.append(request)
+        resp = perception_pb2.CaptureResponse(objects=[obj])
+        if request.include_neighbours:  # a neighbour 15 cm away
+            nb = xyz[:500] + np.array([0.15, 0.0, 0.0])
+            resp.neighbours.append(perception_pb2.ObjectCloud(
+                cloud_id="cloud-1-n0", cloud=convert.cloud_to_proto(nb, "base"),
+                detection=perception_pb2.Detection(object_class=4, score=0.8),
+                centroid=convert.vector_to_proto(nb.mean(0)), raw_points=2000))
+        return resp
 
 
 class Predictor(predictor_pb2_grpc.PredictorServiceServicer):
@@ -180,13 +189,14 @@ class FakeServers:
         self.script = Script()
         g = Gripper(self.script)
         self.predictor = Predictor(self.script)
+        self.perception = Perception(self.script)
         specs = {
             "arm": (arm_pb2_grpc.add_ArmServiceServicer_to_server, Arm(self.script),
                     service_name(arm_pb2, "ArmService")),
             "gripper": (gripper_pb2_grpc.add_GripperServiceServicer_to_server, g,
                         service_name(gripper_pb2, "GripperService")),
             "perception": (perception_pb2_grpc.add_PerceptionServiceServicer_to_server,
-                           Perception(self.script),
+                           self.perception,
                            service_name(perception_pb2, "PerceptionService")),
             "predictor": (predictor_pb2_grpc.add_PredictorServiceServicer_to_server,
                           self.predictor, service_name(predictor_pb2, "PredictorService")),

@@ -49,6 +49,15 @@ def test_full_pick_with_the_predictor(servers) -> None:
     req = fs.predictor.requests[0]
     assert req.model == 2 and req.hand == 1 and req.object_class == 3  # MIN_PNET, 5F, BALL
     assert req.cloud.count == 3000 and len(req.current.position) == 6
+    # the capture asked for the neighbours, and their clouds went to the predictor as obstacles
+    assert fs.perception.requests[0].include_neighbours
+    assert [o.count for o in req.obstacles] == [500]
+
+
+def test_the_oracles_capture_asks_for_no_neighbours(servers) -> None:
+    fs, cell = servers
+    run_trial(TrialSpec(1, 3, "ball", "two_finger", "oracle"), cell)
+    assert fs.perception.requests and not any(r.include_neighbours for r in fs.perception.requests)
 
 
 def test_arm_deadline_cancels_the_motion_and_stops_the_arm(servers) -> None:

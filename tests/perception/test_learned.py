@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from eyegrasp.config import parse_options
-from eyegrasp.errors import ConfigError, FailedPrecondition
+from eyegrasp.errors import ConfigError, FailedPrecondition, NotFound
 from services.perception.core import Perception, choose
 from services.perception.detectors.base import Detection
 from services.perception.detectors.learned import DEFAULT_MODEL, decode, nms, prep_small
@@ -88,6 +88,35 @@ def test_capture_chooses_among_detections_by_class_and_score() -> None:
     eng3 = Perception(_Src(frame), GroundTruthDetector(), CloudParams(min_points=50))
     with pytest.raises(FailedPrecondition, match="no detection of object 'nothere'"):
         eng3.capture(None, object_name="nothere")
+
+
+def test_capture_returns_the_other_detections_as_neighbours_after_the_objects() -> None:
+    """include_neighbours: every detection not returned as an object comes back as a
+    neighbour cloud; the objects' clouds are the same points with or without it (the
+    neighbours are sampled after them), and neighbours are not cached for GetCloud."""
+    frame = _frame()
+    from services.perception.detectors.ground_truth import GroundTruthDetector
+
+    gt = GroundTruthDetector().detect(frame)
+    dets = [Detection(d.box, d.object_class, s, d.object_class, "learned")
+            for d, s in zip(gt, (0.4, 0.9, 0.7), strict=True)]
+    eng = Perception(_Src(frame), _Det("learned", dets), CloudParams(min_points=50))
+    plain = eng.capture(None, max_objects=1, seed=7)
+    res = eng.capture(None, max_objects=1, seed=7, include_neighbours=True)
+    assert plain.neighbours == []
+    assert len(res.objects) == 1 and res.objects[0].detection.score == 0.9
+    np.testing.assert_array_equal(res.objects[0].xyz, plain.objects[0].xyz)
+    assert sorted(n.detection.score for n in res.neighbours) == [0.4, 0.7]
+    for n in res.neighbours:  # each neighbour's cloud lies in its own box's object, not the target's
+        assert np.linalg.norm(n.centroid - res.objects[0].centroid) > 0.02
+        assert "-n" in n.cloud_id
+        with pytest.raises(NotFound):
+            eng.get(n.cloud_id)
+    # a class filter: the other classes' detections are the neighbours
+    cls = dets[1].object_class
+    byc = eng.capture(cls, seed=7, include_neighbours=True)
+    assert all(o.detection.object_class == cls for o in byc.objects)
+    assert len(byc.objects) + len(byc.neighbours) == 3
 
 
 def test_network_shapes_and_onnx_matches_torch(tmp_path: Path) -> None:

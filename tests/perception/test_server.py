@@ -50,6 +50,19 @@ def test_capture_class_filter_and_num_points(served_fake: Served) -> None:
     assert cls != common_pb2.OBJECT_CLASS_OTHER
 
 
+def test_capture_with_neighbours_over_grpc(served_fake: Served) -> None:
+    """One object asked for, the other detections back as neighbours (base frame)."""
+    resp = served_fake.stub.Capture(perception_pb2.CaptureRequest(
+        max_objects=1, include_neighbours=True), timeout=20)
+    assert len(resp.objects) == 1
+    assert len(resp.neighbours) >= 1
+    ids = {o.cloud_id for o in resp.objects} | {n.cloud_id for n in resp.neighbours}
+    assert len(ids) == len(resp.objects) + len(resp.neighbours)
+    assert all(n.cloud.header.frame_id == "base" and n.cloud.count > 0 for n in resp.neighbours)
+    plain = served_fake.stub.Capture(perception_pb2.CaptureRequest(max_objects=1), timeout=20)
+    assert len(plain.neighbours) == 0
+
+
 def test_get_cloud_unknown_and_bad_requests(served_fake: Served) -> None:
     with pytest.raises(grpc.RpcError) as e:
         served_fake.stub.GetCloud(perception_pb2.GetCloudRequest(cloud_id="nope"), timeout=5)

@@ -191,6 +191,12 @@ def test_predict_batch(client, tiny_dataset):
         assert list(p.joints.position) == pytest.approx(list(one.joints.position), abs=1e-5)
 
 
+def _with_obstacles(req: predictor_pb2.PredictRequest, *clouds: common_pb2.PointCloud
+                    ) -> predictor_pb2.PredictRequest:
+    req.obstacles.extend(clouds)
+    return req
+
+
 @pytest.mark.parametrize(
     ("make", "code", "match"),
     [
@@ -242,6 +248,21 @@ def test_predict_batch(client, tiny_dataset):
             lambda c: _req(c, current=common_pb2.JointState(position=[0.0, 1.0])),
             grpc.StatusCode.INVALID_ARGUMENT,
             "6",
+        ),
+        (
+            lambda c: _with_obstacles(_req(c), cloud_to_proto(np.full_like(c, np.nan), "base")),
+            grpc.StatusCode.INVALID_ARGUMENT,
+            "obstacles[0]: cloud contains NaN",
+        ),
+        (
+            lambda c: _with_obstacles(_req(c), cloud_to_proto(c, "camera")),
+            grpc.StatusCode.INVALID_ARGUMENT,
+            "obstacles[0] must be in the base frame",
+        ),
+        (
+            lambda c: _with_obstacles(_req(c), *[cloud_to_proto(np.zeros((60_000, 3), np.float32), "base")] * 2),
+            grpc.StatusCode.RESOURCE_EXHAUSTED,
+            "at most 100000",
         ),
     ],
 )

@@ -1,0 +1,183 @@
+"""Clearance from neighbouring objects: turn a predicted grasp until the open hand
+misses them.
+
+The networks see the target's isolated cloud only (the paper's input, section 3.3), so
+they predict the grasp of the object as if it stood alone. In clutter the open hand on
+its way in (pre-grasp -> grasp) and at the grasp then runs into a neighbour: with three
+touching distractors that was 51 of the five-finger CNN's 105 failed picks ("grasp
+pose not reached: blocked", docs/results.md "Clutter"). A grasp of an upright object
+can be turned about the object's vertical axis and stay a grasp of the same kind (the
+oracle plans side grasps turned up to +-80 deg, rim grasps on any side of the bowl,
+top-down grasps at any yaw: services/sim/oracle.py), so :func:`clear_grasp` tries the
+network's grasp turned by :attr:`ClearanceConfig.turns` and keeps the turn of fewest
+neighbour points inside the open hand (:func:`eyegrasp.hands.open_hand_shapes`, grown
+by ``margin``) along the approach (``steps`` poses from the pre-grasp, ``backoff`` back
+along the approach and ``side_rise`` up for a side grasp, as the orchestrator plans it,
+to the grasp) and the lift; ties go to the smaller turn. A grasp already clear is not
+touched, so a scene without neighbours gets exactly the network's grasp.
+
+The neighbours are what perception measured: the clouds of the capture's other
+detections (``PredictRequest.obstacles``), less their points within ``exclude`` of the
+target's own cloud (a second detection of the target itself, a touching neighbour's
+contact patch). Nothing here knows the simulator.
+
+Turns about the vertical through ``pivot``: the TCP for side and top-down grasps (the
+two-finger TCP on the bottle's axis, the five-finger one 8 mm in front of it, the
+top-down TCP over the object's centre), the centre of the cloud's horizontal bounds for
+the five-finger rim grasp (its TCP sits near the rim); the refinement that follows
+(:mod:`refine`) snaps a turned side or rim grasp onto the fitted axis or rim again.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from eyegrasp import hands, kinematics
+from eyegrasp.errors import InvalidArgument
+from eyegrasp.transforms import rot_z
+
+__all__ = ["ClearanceConfig", "ClearanceResult", "approach_poses", "clear_grasp", "hand_hits",
+           "neighbour_points"]
+
+
+@dataclass(frozen=True)
+class ClearanceConfig:
+    margin: float = 0.005  # neighbour points within this of the open hand count, m
+    exclude: float = 0.012  # neighbour points within this of the target's cloud dropped, m
+    near: float = 0.35  # only neighbour points within this of the grasp TCP, m
+    max_points: int = 3000  # at most this many neighbour points (evenly subsampled)
+    backoff: float = 0.10  # the pre-grasp this far back along the approach (MachineOptions.backoff), m
+    side_rise: float = 0.10  # ... and a side grasp's this far up (MachineOptions.side_rise), m
+    lift: float = 0.15  # the lift (MachineOptions.lift), m
+    steps: int = 6  # poses from the pre-grasp to the grasp
+    lift_steps: int = 3  # poses of the lift above the grasp
+    #: turns tried about the vertical, rad (the oracle's first tier and fallback: +-80 deg)
+    turns: tuple[float, ...] = (0.35, -0.35, 0.7, -0.7, 1.05, -1.05, 1.4, -1.4)
+
+
+@dataclass
+class ClearanceResult:
+    joints: np.ndarray  # the chosen grasp, finished
+    raw: np.ndarray  # ... before ``finish`` (the turned network grasp)
+    turn: float  # rad, about the vertical (0: the grasp as it came)
+    hits: int  # neighbour points inside the open hand at the chosen grasp
+    hits_before: int  # ... at the grasp as it came
+    note: str
+
+
+def neighbour_points(obstacles: np.ndarray | None, cloud: np.ndarray, T_tcp: np.ndarray,
+                     cfg: ClearanceConfig = ClearanceConfig()) -> np.ndarray:
+    """The usable neighbour points (M, 3): finite, within ``near`` of the TCP, not within
+    ``exclude`` of the target's ``cloud``, at most ``max_points``."""
+    if obstacles is None or len(obstacles) == 0:
+        return np.zeros((0, 3))
+    from scipy.spatial import cKDTree
+
+    o = np.asarray(obstacles, dtype=np.float64).reshape(-1, 3)
+    o = o[np.all(np.isfinite(o), axis=1)]
+    o = o[np.linalg.norm(o - T_tcp[:3, 3], axis=1) <= cfg.near]
+    if len(o) > cfg.max_points:
+        o = o[np.linspace(0, len(o) - 1, cfg.max_points).astype(int)]
+    c = np.asarray(cloud, dtype=np.float64).reshape(-1, 3)
+    c = c[np.all(np.isfinite(c), axis=1)]
+    if len(o) and len(c):
+        d, _ = cKDTree(c).query(o, distance_upper_bound=cfg.exclude)
+        o = o[~np.isfinite(d)]
+    return o
+
+
+def approach_poses(T_grasp: np.ndarray, cfg: ClearanceConfig = ClearanceConfig()) -> np.ndarray:
+    """TCP poses (K, 4, 4) the open hand passes: from the pre-grasp (``backoff`` back
+    along the approach, TCP z; a side approach, within 60 deg of horizontal, also
+    ``side_rise`` up) to the grasp, then up to the lift."""
+    T_pre = T_grasp.copy()
+    T_pre[:3, 3] -= cfg.backoff * T_grasp[:3, 2]
+    if abs(float(T_grasp[2, 2])) < 0.5:
+        T_pre[2, 3] += cfg.side_rise
+    out = []
+    for u in np.linspace(0.0, 1.0, cfg.steps):
+        T = T_grasp.copy()
+        T[:3, 3] = T_pre[:3, 3] + u * (T_grasp[:3, 3] - T_pre[:3, 3])
+        out.append(T)
+    for u in np.linspace(0.0, 1.0, cfg.lift_steps + 1)[1:]:
+        T = T_grasp.copy()
+        T[2, 3] += u * cfg.lift
+        out.append(T)
+    return np.array(out)
+
+
+def hand_hits(T_tcps: np.ndarray, points: np.ndarray, hand: str, T_flange_tcp: np.ndarray,
+              margin: float = 0.005) -> int:
+    """How many of ``points`` (M, 3, base frame) lie inside the open hand (grown by
+    ``margin``) at any of the TCP poses ``T_tcps`` (K, 4, 4)."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if not len(p):
+        return 0
+    shapes = hands.open_hand_shapes(hand)
+    T_tcp_flange = np.linalg.inv(T_flange_tcp)
+    hit = np.zeros(len(p), dtype=bool)
+    for T in np.asarray(T_tcps).reshape(-1, 4, 4):
+        T_f = T @ T_tcp_flange  # base <- flange
+        local = (p - T_f[:3, 3]) @ T_f[:3, :3]
+        hit |= hands.points_in_shapes(local, shapes, margin)
+    return int(hit.sum())
+
+
+def _turned(T: np.ndarray, pivot_xy: np.ndarray, angle: float) -> np.ndarray:
+    R = rot_z(angle)
+    out = T.copy()
+    out[:3, :3] = R @ T[:3, :3]
+    out[:2, 3] = pivot_xy + (R[:2, :2] @ (T[:2, 3] - pivot_xy))
+    return out
+
+
+def clear_grasp(q: np.ndarray, obstacles: np.ndarray | None, cloud: np.ndarray, hand: str,
+                T_flange_tcp: np.ndarray, *, pivot_xy: np.ndarray | None = None,
+                finish: Callable[[np.ndarray], np.ndarray] | None = None,
+                accept: Callable[[np.ndarray], bool] | None = None,
+                cfg: ClearanceConfig = ClearanceConfig()) -> ClearanceResult:
+    """The grasp ``q`` (joints, after ``finish``: the refinement) turned about the
+    vertical through ``pivot_xy`` (None: the TCP's) so that the open hand meets the
+    fewest ``obstacles`` points (:func:`neighbour_points`) on the way in and up; ``q``
+    finished and unturned when it meets none, when there are none, or when no turn is
+    better. ``finish`` maps a turned grasp's joints to the grasp to check (identity by
+    default); ``accept`` (e.g. the predictor's validation) refuses a candidate."""
+    q = np.asarray(q, dtype=np.float64)
+    finish = finish or (lambda x: x)
+    q0 = finish(q)
+    if q0.shape != (6,) or not np.all(np.isfinite(q0)):
+        return ClearanceResult(q0, q, 0.0, 0, 0, "")
+    T0 = kinematics.fk(q0, T_flange_tcp)
+    pts = neighbour_points(obstacles, cloud, T0, cfg)
+    if not len(pts):
+        return ClearanceResult(q0, q, 0.0, 0, 0, "")
+    hits0 = hand_hits(approach_poses(T0, cfg), pts, hand, T_flange_tcp, cfg.margin)
+    if hits0 == 0:
+        return ClearanceResult(q0, q, 0.0, 0, 0, "clear of the neighbours")
+    T_net = kinematics.fk(q, T_flange_tcp)
+    pivot = T_net[:2, 3] if pivot_xy is None else np.asarray(pivot_xy, dtype=np.float64)[:2]
+    best = (hits0, 0.0, q0, q)
+    for turn in cfg.turns:
+        try:
+            qt = kinematics.ik_closest(_turned(T_net, pivot, turn), q, T_flange_tcp)
+        except InvalidArgument:
+            continue  # not reachable turned this far
+        qf = finish(qt)
+        if not np.all(np.isfinite(qf)):
+            continue
+        h = hand_hits(approach_poses(kinematics.fk(qf, T_flange_tcp), cfg), pts, hand,
+                      T_flange_tcp, cfg.margin)
+        if h < best[0] and (accept is None or accept(qf)):
+            best = (h, turn, qf, qt)
+            if h == 0:
+                break  # turns come smallest first
+    h, turn, qb, raw = best
+    if turn == 0.0:
+        return ClearanceResult(q0, q, 0.0, hits0, hits0,
+                               f"{hits0} neighbour points in the open hand; no turn is clearer")
+    return ClearanceResult(qb, raw, turn, h, hits0,
+                           f"turned {np.degrees(turn):+.0f} deg about the object's axis: "
+                           f"{hits0} -> {h} neighbour points in the open hand")
