@@ -165,6 +165,11 @@ class MachineOptions:
     # The HOME move stopped this close to home, rad, by contact (an object that settled
     # against the hand at the start) is home: the next move, to observe, rises off it.
     home_tolerance: float = 0.02
+    # A lift that ends with the TCP within this of its target, m, raised the object:
+    # the arm, loaded with it, stops a few mrad short in some postures (a neighbour's
+    # friction, the load's sag: "blocked 0.006 rad short", the object 14.8 of 15 cm
+    # up); the hold check that follows and the judge decide the pick.
+    lift_tolerance: float = 0.02
     # Inside (grip-by-opening) grasp: held when the jaws stall at least this closed.
     inside_hold_position: float = 0.05
     # When the hold check fails: release, re-observe and try again this many times.
@@ -186,7 +191,7 @@ class MachineOptions:
         if bad:
             raise ValueError(f"timeouts must be finite and > 0 s, got {bad}")
         for name in ("backoff", "lift", "retreat", "stop_timeout", "grasp_tolerance",
-                     "release_tolerance", "home_tolerance"):
+                     "release_tolerance", "home_tolerance", "lift_tolerance"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if not 0.0 <= self.close_force <= 1.0:
@@ -586,6 +591,12 @@ class Machine:
     def _lift(self) -> Generator[Call[Any], Any, None]:
         assert self.targets is not None
         m: Motion = yield self.cell.move_l(self.targets.T_lift, timeout=self.remaining())
+        if not m.reached and np.all(np.isfinite(m.q)):
+            short = float(np.linalg.norm(tcp_of(m.q, self.poses.T_flange_tcp)[:3, 3]
+                                         - self.targets.T_lift[:3, 3]))
+            if short <= self.options.lift_tolerance:
+                self.q = m.q  # up, a little short of the target (see lift_tolerance)
+                return
         self._motion(m, "lift", task=True)
 
     def _verify_hold(self) -> Generator[Call[Any], Any, None]:

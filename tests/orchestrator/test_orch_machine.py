@@ -329,6 +329,30 @@ def test_grasp_stopped_by_contact_close_to_the_target_goes_on() -> None:
     assert out.completed and "gripper_close" in cell.methods()
 
 
+@pytest.mark.parametrize("short,done", [(0.01, True), (0.05, False)])
+def test_a_lift_stopped_a_little_short_of_its_target_raised_the_object(short: float, done: bool) -> None:
+    """A lift whose TCP ends within lift_tolerance (2 cm) of its target goes on to the
+    hold check; one further short failed."""
+    from eyegrasp import kinematics
+
+    cell, m = make()
+
+    def blocked(T):
+        T_short = np.array(T, dtype=float)
+        T_short[2, 3] -= short
+        q = kinematics.ik_closest(T_short, cell.q, T_FLANGE_TCP)
+        return Motion(False, "blocked 0.006 rad short of the target (contact?)", 0.5, q)
+
+    cell.on(State.LIFT, "move_l", make=blocked)
+    out = m.run()
+    if done:
+        assert out.completed, out.reason
+        assert "gripper_state" in cell.methods()  # the hold check ran after the lift
+    else:
+        assert out.final is State.FAILED and out.failed_state is State.LIFT
+        assert "lift not reached" in out.reason
+
+
 @pytest.mark.parametrize("state", [State.APPROACH, State.GRASP])
 def test_arm_refusing_the_grasp_is_a_task_failure(state: State) -> None:
     cell, m = make()
