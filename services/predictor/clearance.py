@@ -13,8 +13,10 @@ network's grasp turned by :attr:`ClearanceConfig.turns` and keeps the turn of fe
 neighbour points inside the open hand (:func:`eyegrasp.hands.open_hand_shapes`, grown
 by ``margin``) along the approach (``steps`` poses from the pre-grasp, ``backoff`` back
 along the approach and ``side_rise`` up for a side grasp, as the orchestrator plans it,
-to the grasp) and the lift; ties go to the smaller turn. A grasp already clear is not
-touched, so a scene without neighbours gets exactly the network's grasp.
+to the grasp) and the lift; ties go to the smaller turn. A turn is taken only when it
+passes ``accept`` (the predictor's validation) and its pre-grasp and lift are reachable
+and pass the arm's checks (:func:`path_safe`). A grasp already clear is not touched, so
+a scene without neighbours gets exactly the network's grasp.
 
 The neighbours are what perception measured: the clouds of the capture's other
 detections (``PredictRequest.obstacles``), less their points within ``exclude`` of the
@@ -35,12 +37,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from eyegrasp import hands, kinematics
+from eyegrasp import hands, kinematics, safety
 from eyegrasp.errors import InvalidArgument
 from eyegrasp.transforms import rot_z
 
 __all__ = ["ClearanceConfig", "ClearanceResult", "approach_poses", "clear_grasp", "hand_hits",
-           "neighbour_points"]
+           "neighbour_points", "path_safe"]
 
 
 @dataclass(frozen=True)
@@ -126,6 +128,27 @@ def hand_hits(T_tcps: np.ndarray, points: np.ndarray, hand: str, T_flange_tcp: n
     return int(hit.sum())
 
 
+def path_safe(q: np.ndarray, hand: str, T_flange_tcp: np.ndarray,
+              limits: safety.SafetyLimits = safety.DEFAULT_LIMITS,
+              cfg: ClearanceConfig = ClearanceConfig()) -> str:
+    """"" when the pre-grasp and the top of the lift of grasp ``q`` have IK solutions
+    near ``q`` that pass the arm's checks (:func:`eyegrasp.safety.check_joint_target`:
+    limits, table, self-collision), else why not. A grasp turned towards the robot can
+    be valid while its pre-grasp, backed off and risen, folds the upper arm into the
+    table (a clearing round: "arm refused the pre-grasp ... link2_0 - table")."""
+    T = kinematics.fk(q, T_flange_tcp)
+    poses = approach_poses(T, cfg)
+    for what, Tp in (("pre-grasp", poses[0]), ("lift", poses[-1])):
+        try:
+            qp = kinematics.ik_closest(Tp, q, T_flange_tcp)
+        except InvalidArgument as exc:
+            return f"{what} unreachable: {exc}"
+        reasons = safety.check_joint_target(qp, T_flange_tool=T_flange_tcp, limits=limits, hand=hand)
+        if reasons:
+            return f"{what}: {'; '.join(reasons)}"
+    return ""
+
+
 def _turned(T: np.ndarray, pivot_xy: np.ndarray, angle: float) -> np.ndarray:
     R = rot_z(angle)
     out = T.copy()
@@ -138,13 +161,15 @@ def clear_grasp(q: np.ndarray, obstacles: np.ndarray | None, cloud: np.ndarray, 
                 T_flange_tcp: np.ndarray, *, pivot_xy: np.ndarray | None = None,
                 finish: Callable[[np.ndarray], np.ndarray] | None = None,
                 accept: Callable[[np.ndarray], bool] | None = None,
+                limits: safety.SafetyLimits = safety.DEFAULT_LIMITS,
                 cfg: ClearanceConfig = ClearanceConfig()) -> ClearanceResult:
     """The grasp ``q`` (joints, after ``finish``: the refinement) turned about the
     vertical through ``pivot_xy`` (None: the TCP's) so that the open hand meets the
     fewest ``obstacles`` points (:func:`neighbour_points`) on the way in and up; ``q``
     finished and unturned when it meets none, when there are none, or when no turn is
     better. ``finish`` maps a turned grasp's joints to the grasp to check (identity by
-    default); ``accept`` (e.g. the predictor's validation) refuses a candidate."""
+    default); ``accept`` (e.g. the predictor's validation) refuses a candidate, and so
+    does :func:`path_safe` (its pre-grasp or lift unreachable or unsafe), with ``limits``."""
     q = np.asarray(q, dtype=np.float64)
     finish = finish or (lambda x: x)
     q0 = finish(q)
@@ -170,7 +195,8 @@ def clear_grasp(q: np.ndarray, obstacles: np.ndarray | None, cloud: np.ndarray, 
             continue
         h = hand_hits(approach_poses(kinematics.fk(qf, T_flange_tcp), cfg), pts, hand,
                       T_flange_tcp, cfg.margin)
-        if h < best[0] and (accept is None or accept(qf)):
+        if h < best[0] and (accept is None or accept(qf)) and not path_safe(qf, hand, T_flange_tcp,
+                                                                           limits, cfg):
             best = (h, turn, qf, qt)
             if h == 0:
                 break  # turns come smallest first

@@ -126,6 +126,25 @@ def test_a_clear_grasp_and_a_scene_without_neighbours_are_left_as_they_are():
     assert "no turn is clearer" in res.note
 
 
+def test_a_turn_whose_pre_grasp_or_lift_the_arm_would_refuse_is_not_taken():
+    from eyegrasp.safety import SafetyLimits
+    from services.predictor.clearance import path_safe
+
+    q = five_side_grasp()
+    assert path_safe(q, "five_finger", T5) == ""
+    # a grasp approaching upwards: its pre-grasp is 10 cm below, under the table
+    up = np.eye(4)  # TCP z, the approach, straight up
+    up[:3, 3] = [-0.45, 0.1, 0.06]
+    q_up = kinematics.ik_closest(up, np.array([0.3, -1.5, 1.6, -1.6, -1.57, 0.0]), T5)
+    why = path_safe(q_up, "five_finger", T5)
+    assert why.startswith("pre-grasp"), why
+    # with every turn's pre-grasp refused (a table 0.3 m higher) the grasp stays as it came
+    T = kinematics.fk(q, T5)
+    nb = cylinder(T[:2, 3] + 0.08 * T[:2, 0])
+    res = clear_grasp(q, nb, bottle_cloud(), "five_finger", T5, limits=SafetyLimits(table_z=0.3))
+    assert res.turn == 0.0 and np.array_equal(res.joints, q) and res.hits == res.hits_before > 0
+
+
 def test_the_predictor_turns_the_shipped_bottle_grasp_clear_of_a_neighbour():
     """The shipped five-finger bottle CNN on a synthetic bottle: with a neighbour where
     its fingers reach the grasp is turned (then refined onto the axis and validated);
