@@ -170,6 +170,10 @@ class MachineOptions:
     # friction, the load's sag: "blocked 0.006 rad short", the object 14.8 of 15 cm
     # up); the hold check that follows and the judge decide the pick.
     lift_tolerance: float = 0.02
+    # The move above the place area, loaded, that ends every joint within this of its
+    # target got there (the same shortfall: "above the place area not reached: blocked
+    # 0.006 rad short" with the bottle 14 cm up), rad.
+    carry_tolerance: float = 0.03
     # Inside (grip-by-opening) grasp: held when the jaws stall at least this closed.
     inside_hold_position: float = 0.05
     # When the hold check fails: release, re-observe and try again this many times.
@@ -191,7 +195,7 @@ class MachineOptions:
         if bad:
             raise ValueError(f"timeouts must be finite and > 0 s, got {bad}")
         for name in ("backoff", "lift", "retreat", "stop_timeout", "grasp_tolerance",
-                     "release_tolerance", "home_tolerance", "lift_tolerance"):
+                     "release_tolerance", "home_tolerance", "lift_tolerance", "carry_tolerance"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if not 0.0 <= self.close_force <= 1.0:
@@ -635,7 +639,8 @@ class Machine:
         t = self.targets
         if t is not None and t.place_above is not None and t.place is not None:
             m: Motion = yield self.cell.move_j(t.place_above, timeout=self.remaining())
-            self._motion(m, "above the place area")
+            if not self._stopped_by_contact(m, t.place_above, self.options.carry_tolerance):
+                self._motion(m, "above the place area")
             m = yield self.cell.move_j(t.place, timeout=self.remaining())
             # the object touched down early (a bowl hanging from its rim reaches the
             # table before the hand does): release there

@@ -353,6 +353,26 @@ def test_a_lift_stopped_a_little_short_of_its_target_raised_the_object(short: fl
         assert "lift not reached" in out.reason
 
 
+@pytest.mark.parametrize("short,done", [(0.02, True), (0.05, False)])
+def test_the_move_above_the_place_area_stopped_a_little_short_got_there(short: float, done: bool) -> None:
+    """Loaded, the move above the place area that ends within carry_tolerance (0.03 rad
+    every joint) goes on to the release; further short it is a fault, as before."""
+    cell, m = make()
+    p = poses()
+    above, at = p.place + 0.01, p.place + 0.02
+    base = cell._proposal
+    cell._proposal = lambda: dataclasses.replace(base(), place_above=above, place=at)  # type: ignore[method-assign]
+    calls = iter([Motion(False, "blocked 0.006 rad short of the target (contact?)", 0.5,
+                         above + np.array([0, short, 0, 0, 0, 0])),
+                  Motion(True, "", 1.0, at)])
+    cell.on(State.TRANSPORT, "move_j", make=lambda _q: next(calls))
+    out = m.run()
+    if done:
+        assert out.completed, out.reason
+    else:
+        assert out.final is State.FAULT and "above the place area not reached" in out.reason
+
+
 @pytest.mark.parametrize("state", [State.APPROACH, State.GRASP])
 def test_arm_refusing_the_grasp_is_a_task_failure(state: State) -> None:
     cell, m = make()
