@@ -15,7 +15,9 @@ by ``margin``) along the approach (``steps`` poses from the pre-grasp, ``backoff
 along the approach and ``side_rise`` up for a side grasp, as the orchestrator plans it,
 to the grasp) and the lift; ties go to the smaller turn. A turn is taken only when it
 passes ``accept`` (the predictor's validation) and its pre-grasp and lift are reachable
-and pass the arm's checks (:func:`path_safe`). A grasp already clear is not touched, so
+and pass the arm's checks (:func:`path_safe`), and a five-finger side grasp only up to
+45 deg clockwise of the radial approach (:attr:`ClearanceConfig.five_side_min_offset`:
+further round the soft hand holds a bottle tilted and it topples at the place). A grasp already clear is not touched, so
 a scene without neighbours gets exactly the network's grasp.
 
 The neighbours are what perception measured: the clouds of the capture's other
@@ -41,8 +43,8 @@ from eyegrasp import hands, kinematics, safety
 from eyegrasp.errors import InvalidArgument
 from eyegrasp.transforms import rot_z
 
-__all__ = ["ClearanceConfig", "ClearanceResult", "approach_poses", "clear_grasp", "hand_hits",
-           "neighbour_points", "path_safe"]
+__all__ = ["ClearanceConfig", "ClearanceResult", "approach_offset", "approach_poses", "clear_grasp",
+           "hand_hits", "neighbour_points", "path_safe"]
 
 
 @dataclass(frozen=True)
@@ -58,6 +60,14 @@ class ClearanceConfig:
     lift_steps: int = 3  # poses of the lift above the grasp
     #: turns tried about the vertical, rad (the oracle's first tier and fallback: +-80 deg)
     turns: tuple[float, ...] = (0.35, -0.35, 0.7, -0.7, 1.05, -1.05, 1.4, -1.4)
+    #: a five-finger side grasp turned to an approach further clockwise (seen from above)
+    #: of the radial from the robot's base than this is not taken, rad: the soft hand
+    #: holds a bottle approached so tilted 8-20 deg after the lift and it topples when
+    #: released. The oracle's side-wrap forced to one approach on 20 held-out bottles
+    #: (seeds 0-19, instances 1001-1020): -80 deg 10/18 placed, -60 deg
+    #: 10/20, -40 deg 20/20, -20 deg 20/20, 0 deg 19/20, +20 deg 18/18, +40 deg 20/20,
+    #: +60 deg 20/20, +80 deg 15/16 (docs/predictor.md).
+    five_side_min_offset: float = -0.75
 
 
 @dataclass
@@ -149,6 +159,13 @@ def path_safe(q: np.ndarray, hand: str, T_flange_tcp: np.ndarray,
     return ""
 
 
+def approach_offset(T_tcp: np.ndarray) -> float:
+    """The signed angle (rad, counter-clockwise seen from above) from the radial through
+    the TCP (from the robot's base outwards) to the grasp's horizontal approach."""
+    a, r = T_tcp[:2, 2], T_tcp[:2, 3]
+    return float(np.arctan2(r[0] * a[1] - r[1] * a[0], r @ a))
+
+
 def _turned(T: np.ndarray, pivot_xy: np.ndarray, angle: float) -> np.ndarray:
     R = rot_z(angle)
     out = T.copy()
@@ -193,8 +210,11 @@ def clear_grasp(q: np.ndarray, obstacles: np.ndarray | None, cloud: np.ndarray, 
         qf = finish(qt)
         if not np.all(np.isfinite(qf)):
             continue
-        h = hand_hits(approach_poses(kinematics.fk(qf, T_flange_tcp), cfg), pts, hand,
-                      T_flange_tcp, cfg.margin)
+        Tf = kinematics.fk(qf, T_flange_tcp)
+        if (hand == "five_finger" and abs(float(Tf[2, 2])) < 0.5
+                and approach_offset(Tf) < cfg.five_side_min_offset):
+            continue  # see ClearanceConfig.five_side_min_offset
+        h = hand_hits(approach_poses(Tf, cfg), pts, hand, T_flange_tcp, cfg.margin)
         if h < best[0] and (accept is None or accept(qf)) and not path_safe(qf, hand, T_flange_tcp,
                                                                            limits, cfg):
             best = (h, turn, qf, qt)

@@ -145,6 +145,29 @@ def test_a_turn_whose_pre_grasp_or_lift_the_arm_would_refuse_is_not_taken():
     assert res.turn == 0.0 and np.array_equal(res.joints, q) and res.hits == res.hits_before > 0
 
 
+def test_five_finger_side_grasps_are_not_turned_far_clockwise_of_the_radial():
+    """approach_offset: the signed angle from the radial (base -> TCP) to the approach;
+    a five-finger side grasp turned clockwise beyond five_side_min_offset is not taken."""
+    from services.predictor.clearance import approach_offset
+
+    T = np.eye(4)
+    T[:3, 3] = [0.5, 0.0, 0.1]
+    T[:3, 2] = [0.0, -1.0, 0.0]  # approach clockwise of the radial (+x) by 90 deg
+    assert math.degrees(approach_offset(T)) == pytest.approx(-90.0)
+    T[:3, 2] = [1.0, 1.0, 0.0] / np.sqrt(2)
+    assert math.degrees(approach_offset(T)) == pytest.approx(45.0)
+    q = five_side_grasp()
+    T0 = kinematics.fk(q, T5)
+    nb = cylinder(T0[:2, 3] + 0.08 * T0[:2, 0])
+    res = clear_grasp(q, nb, bottle_cloud(), "five_finger", T5)
+    assert res.turn != 0.0
+    assert approach_offset(kinematics.fk(res.joints, T5)) >= ClearanceConfig().five_side_min_offset
+    # every turn beyond the limit: the grasp stays as it came
+    strict = ClearanceConfig(five_side_min_offset=math.pi)
+    res = clear_grasp(q, nb, bottle_cloud(), "five_finger", T5, cfg=strict)
+    assert res.turn == 0.0 and np.array_equal(res.joints, q)
+
+
 def test_the_predictor_turns_the_shipped_bottle_grasp_clear_of_a_neighbour():
     """The shipped five-finger bottle CNN on a synthetic bottle: with a neighbour where
     its fingers reach the grasp is turned (then refined onto the axis and validated);
