@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from eyegrasp.errors import InvalidArgument
 from eyegrasp.vocabulary import OBJECT_CLASSES
 from orchestrator.calls import NOTHING_DETECTED, Call, CallError, Clock
 from orchestrator.cell import Cell, CellPoses, CloudReading, GraspProposal, GripperReading, Motion
@@ -56,6 +57,7 @@ from orchestrator.grasping import (
     plan_targets,
     tcp_of,
 )
+from orchestrator.views import look_again_poses
 
 log = logging.getLogger(__name__)
 
@@ -186,6 +188,10 @@ class MachineOptions:
     # class. E.g. ("bottle",): tall objects first, before the picks of their neighbours
     # can knock them over (docs/results.md "Table clearing").
     pick_order: tuple[str, ...] = ()
+    # Nothing of the asked class (or nothing at all) detected from the observe pose: look
+    # again from the observe camera turned by each of these angles about the point it
+    # looks at, deg, in order, until something is (orchestrator/views.py); () = off.
+    look_again: tuple[float, ...] = (25.0, -25.0)
 
     def __post_init__(self) -> None:
         missing = [s.name for s in _ACTIVE if s not in self.timeouts]
@@ -206,6 +212,10 @@ class MachineOptions:
         if bad_cls or len(set(self.pick_order)) != len(self.pick_order):
             raise ValueError(f"pick_order must name distinct classes of {list(OBJECT_CLASSES)}, "
                              f"got {list(self.pick_order)}")
+        if len(self.look_again) > 4 or not all(np.isfinite(a) and 0 < abs(a) <= 60
+                                               for a in self.look_again):
+            raise ValueError(f"look_again must be at most 4 angles, each 0 < |deg| <= 60, "
+                             f"got {list(self.look_again)}")
 
 
 @dataclass(frozen=True)
@@ -276,6 +286,7 @@ class Machine:
         self.holding: bool | None = None
         self.attempts = 0
         self._absent: list[str] = []
+        self._views: list[np.ndarray] | None = None  # the look-again poses, computed once
         self._inflight: Call[Any] | None = None  # the call a state waits on
         self.first_hold: bool | None = None
         self._deadline = 0.0
@@ -463,7 +474,36 @@ class Machine:
         return isinstance(self.source, OracleSource)
 
     def _capture(self) -> Generator[Call[Any], Any, None]:
+        """Capture from the observe pose; where nothing usable is detected, look again
+        from each ``look_again`` pose (the camera turned about the point it looks at)."""
         self.attempts += 1
+        views = self._look_again_poses()
+        err: CallError | None = None
+        for i in range(len(views) + 1):
+            if i:
+                m: Motion = yield self.cell.move_j(views[i - 1], timeout=self.remaining())
+                self._motion(m, f"look-again pose {i} ({self.options.look_again[i - 1]:+g} deg)")
+            err = yield from self._capture_once()
+            if err is None:
+                return
+        assert err is not None
+        looked = f" (looked from {len(views) + 1} poses)" if views else ""
+        raise Fail(f"no usable {self.object_class or 'object'} cloud: {err.message}{looked}") from err
+
+    def _look_again_poses(self) -> list[np.ndarray]:
+        if self._views is None:
+            self._views = []
+            if self.options.look_again:
+                try:
+                    self._views = look_again_poses(self.poses.observe, self.options.look_again,
+                                                   table_height=self.poses.table_height)
+                except InvalidArgument as err:  # an observe pose that does not look down
+                    log.warning("no look-again poses: %s", err)
+        return self._views
+
+    def _capture_once(self) -> Generator[Call[Any], Any, CallError | None]:
+        """One capture from where the camera is: sets ``cloud``, or returns the error of
+        a capture that detected nothing usable."""
         # network / baseline paths: the class to pick (or any), never a scene object name
         name = "target" if self.privileged else ""
         self._absent = []  # classes this capture found absent (not looked for again)
@@ -471,15 +511,15 @@ class Machine:
             cloud = yield from self._capture_first_of(self.options.pick_order, self._absent)
             if cloud is not None:
                 self.cloud = cloud
-                return
+                return None
         try:
             self.cloud = yield self.cell.capture(self.object_class, timeout=self.remaining(),
                                                  object_name=name)
         except CallError as err:
             if err.code in NOTHING_DETECTED:
-                raise Fail(f"no usable {self.object_class or 'object'} cloud: "
-                           f"{err.message}") from err
+                return err
             raise
+        return None
 
     def _predict(self) -> Generator[Call[Any], Any, None]:
         assert self.cloud is not None

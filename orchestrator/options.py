@@ -56,6 +56,9 @@ class OrchestratorOptions:
     # picking "any": the classes looked for first (MachineOptions.pick_order); [] = the
     # detector's best detection
     pick_order: list[str] = field(default_factory=list)
+    # nothing detected from the observe pose: look again with the camera turned by each
+    # of these angles about the point it looks at, deg (MachineOptions.look_again); [] = off
+    look_again: list[float] = field(default_factory=lambda: [25.0, -25.0])
     reset_timeout: float = 30.0
     judge_timeout: float = 10.0
     # sim cells: simulated seconds to let the arm settle after each motion through the
@@ -107,7 +110,8 @@ class OrchestratorOptions:
         return MachineOptions(timeouts=timeouts, backoff=self.backoff, lift=self.lift,
                               retreat=self.retreat, close_force=self.close_force,
                               hold_retries=self.hold_retries,
-                              pick_order=tuple(self.pick_order))
+                              pick_order=tuple(self.pick_order),
+                              look_again=tuple(float(a) for a in self.look_again))
 
     def cell_poses(self, hand: str) -> CellPoses:
         """Poses of a cell without a simulator (fake or hardware)."""

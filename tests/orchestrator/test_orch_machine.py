@@ -811,3 +811,87 @@ def test_interrupt_cancels_the_motion_in_flight_before_the_stop(monkeypatch) -> 
     assert cell.methods()[-1] == "stop_arm"
     done = [i for i in cell.issued if i.method == "move_j" and i.state is State.OBSERVE]
     assert done and not done[0].call.cancelled  # finished calls are left alone
+
+
+# --- looking again from another side ---------------------------------------------------
+
+class _HiddenFromObserve(ScriptedCell):
+    """A fake detector that finds the object only with the camera at ``visible_from``
+    (joints), as with a ball hidden behind a bowl from the observe pose."""
+
+    def __init__(self, visible_from: list[np.ndarray]) -> None:
+        super().__init__()
+        self.visible_from = visible_from
+
+    def capture(self, object_class, *, timeout, object_name=""):  # type: ignore[no-untyped-def]
+        if any(np.allclose(self.q, v) for v in self.visible_from):
+            self.rules.pop((None, "capture"), None)
+        else:
+            self.on(None, "capture", error=CallError(
+                "perception.Capture", "NOT_FOUND", f"no {object_class} detected"))
+        return super().capture(object_class, timeout=timeout, object_name=object_name)
+
+
+def _look_poses(options: MachineOptions) -> list[np.ndarray]:
+    from orchestrator.views import look_again_poses
+    return look_again_poses(poses().observe, options.look_again)
+
+
+def test_nothing_detected_from_the_observe_pose_looks_again_and_picks() -> None:
+    opts = MachineOptions()
+    assert opts.look_again == (25.0, -25.0)
+    first, second = _look_poses(opts)
+    cell = _HiddenFromObserve([second])  # seen only from the second look
+    _, m = make(cell=cell, options=opts)
+    out = m.run()
+    assert out.completed, out.reason
+    in_capture = [(i.method, i.args) for i in cell.issued if i.state is State.CAPTURE]
+    assert [meth for meth, _ in in_capture] == ["capture", "move_j", "capture", "move_j", "capture"]
+    np.testing.assert_allclose(in_capture[1][1][0], first)
+    np.testing.assert_allclose(in_capture[3][1][0], second)
+    # the pick goes on from where the camera saw the object
+    approach = next(i for i in cell.issued if i.state is State.APPROACH)
+    assert approach.method == "move_j" and out.attempts == 1
+
+
+def test_nothing_detected_from_any_pose_fails_naming_the_poses() -> None:
+    cell = _HiddenFromObserve([])
+    _, m = make(cell=cell)
+    out = m.run()
+    assert out.final is State.FAILED and out.failed_state is State.CAPTURE
+    assert out.reason == "no usable bottle cloud: no bottle detected (looked from 3 poses)"
+    assert [i.method for i in cell.issued if i.state is State.CAPTURE].count("move_j") == 2
+    assert "stop_arm" not in cell.methods()
+
+
+def test_look_again_off_fails_from_the_observe_pose_without_moving() -> None:
+    cell = _HiddenFromObserve([])
+    _, m = make(cell=cell, options=MachineOptions(look_again=()))
+    out = m.run()
+    assert out.final is State.FAILED and out.reason == "no usable bottle cloud: no bottle detected"
+    assert [i.method for i in cell.issued if i.state is State.CAPTURE] == ["capture"]
+
+
+def test_a_blocked_look_again_move_is_a_fault() -> None:
+    cell = _HiddenFromObserve([])
+    cell.on(State.CAPTURE, "move_j", value=Motion(False, "blocked 0.2 rad short", 1.0, np.zeros(6)))
+    _, m = make(cell=cell)
+    out = m.run()
+    assert out.final is State.FAULT and out.failed_state is State.CAPTURE
+    assert "look-again pose 1 (+25 deg) not reached" in out.reason
+
+
+@pytest.mark.parametrize("bad", [(0.0,), (61.0,), (float("nan"),), (10.0, 20.0, 30.0, 40.0, 50.0)])
+def test_bad_look_again_angles_are_refused(bad) -> None:
+    with pytest.raises(ValueError, match="look_again"):
+        MachineOptions(look_again=bad)
+
+
+def test_look_again_comes_from_the_cell_config() -> None:
+    from eyegrasp.config import load_config
+    from orchestrator.options import orchestrator_options
+    cfg = load_config("configs/sim_cell.toml")
+    assert orchestrator_options(cfg).machine().look_again == (25.0, -25.0)
+    assert orchestrator_options(cfg, look_again=[]).machine().look_again == ()
+    with pytest.raises(ValueError, match="look_again"):
+        orchestrator_options(cfg, look_again=[90.0])
