@@ -23,21 +23,30 @@ import numpy as np
 
 from eyegrasp import hands, kinematics
 from eyegrasp.errors import InvalidArgument
+from eyegrasp.transforms import rot_z
 
 #: Largest joint change from the observe pose to a second look, rad: a pose further off
 #: would swing the arm through the workspace.
 MAX_JOINT_CHANGE = 1.2
 
 
-def aim_point(q_observe: np.ndarray, table_height: float = 0.0,
-              T_flange_camera: np.ndarray | None = None) -> np.ndarray:
-    """Where the camera's optical axis at ``q_observe`` meets the table plane, base frame."""
+def _camera(q: np.ndarray, T_flange_camera: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """(T_base_camera at ``q``, T_flange_camera): the nominal camera when None."""
     T_fc = hands.T_FLANGE_CAMERA_DEFAULT if T_flange_camera is None else np.asarray(T_flange_camera)
-    T_c = kinematics.fk(q_observe) @ T_fc
+    return kinematics.fk(q) @ T_fc, T_fc
+
+
+def _aim(T_c: np.ndarray, table_height: float) -> np.ndarray:
     eye, axis = T_c[:3, 3], T_c[:3, 2]
     if not axis[2] < -1e-3:
         raise InvalidArgument("the observe pose's camera does not look down at the table")
     return np.asarray(eye + (table_height - eye[2]) / axis[2] * axis, dtype=float)
+
+
+def aim_point(q_observe: np.ndarray, table_height: float = 0.0,
+              T_flange_camera: np.ndarray | None = None) -> np.ndarray:
+    """Where the camera's optical axis at ``q_observe`` meets the table plane, base frame."""
+    return _aim(_camera(q_observe, T_flange_camera)[0], table_height)
 
 
 def look_again_poses(q_observe: Sequence[float], degrees: Sequence[float], *,
@@ -48,15 +57,13 @@ def look_again_poses(q_observe: Sequence[float], degrees: Sequence[float], *,
     above), in that order; unreachable ones, and ones more than
     :data:`MAX_JOINT_CHANGE` from the observe pose, are left out."""
     q0 = np.asarray(q_observe, dtype=float)
-    T_fc = hands.T_FLANGE_CAMERA_DEFAULT if T_flange_camera is None else np.asarray(T_flange_camera)
-    aim = aim_point(q0, table_height, T_fc)
-    T_c = kinematics.fk(q0) @ T_fc
+    T_c, T_fc = _camera(q0, T_flange_camera)
+    aim = _aim(T_c, table_height)
     X_inv = np.linalg.inv(T_fc)
     out: list[np.ndarray] = []
     for deg in degrees:
-        a = np.radians(float(deg))
         M = np.eye(4)
-        M[:3, :3] = [[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]]
+        M[:3, :3] = rot_z(np.radians(float(deg)))
         M[:3, 3] = aim - M[:3, :3] @ aim
         try:
             q = kinematics.ik_closest(M @ T_c @ X_inv, q0)

@@ -129,17 +129,21 @@ class Perception:
             self._seq += 1
             rng = np.random.default_rng(seed if seed is not None else seq)
             objects, skipped = [], []
-            for k, det in enumerate(wanted):
-                try:
-                    res = object_cloud(frame, det.box, params, rng, det.mask)
-                except FailedPrecondition as e:
-                    skipped.append((det, str(e)))
-                    continue
-                objects.append(ObjectCloudResult(
-                    cloud_id=f"{self._token}-{seq}-{k}", detection=det, xyz=res.xyz,
+
+            def cloud_of(det: Detection, cloud_id: str) -> ObjectCloudResult:
+                """The detection's cloud (raises FailedPrecondition when none can be built)."""
+                res = object_cloud(frame, det.box, params, rng, det.mask)
+                return ObjectCloudResult(
+                    cloud_id=cloud_id, detection=det, xyz=res.xyz,
                     centroid=res.centroid, raw_points=res.raw_points,
                     joints=None if frame.joints is None else np.array(frame.joints, float),
-                    stamp=frame.stamp, seq=seq))
+                    stamp=frame.stamp, seq=seq)
+
+            for k, det in enumerate(wanted):
+                try:
+                    objects.append(cloud_of(det, f"{self._token}-{seq}-{k}"))
+                except FailedPrecondition as e:
+                    skipped.append((det, str(e)))
             if not objects:
                 reasons = "; ".join(f"{d.object_class} at {tuple(round(b) for b in d.box)}: {r}"
                                     for d, r in skipped)
@@ -149,14 +153,9 @@ class Perception:
                 taken = {id(d) for d in wanted}
                 for k, det in enumerate(d for d in detections if id(d) not in taken):
                     try:
-                        res = object_cloud(frame, det.box, params, rng, det.mask)
+                        neighbours.append(cloud_of(det, f"{self._token}-{seq}-n{k}"))
                     except FailedPrecondition:
                         continue  # outside the chop box, too few points: nothing to avoid
-                    neighbours.append(ObjectCloudResult(
-                        cloud_id=f"{self._token}-{seq}-n{k}", detection=det, xyz=res.xyz,
-                        centroid=res.centroid, raw_points=res.raw_points,
-                        joints=None if frame.joints is None else np.array(frame.joints, float),
-                        stamp=frame.stamp, seq=seq))
             t2 = time.perf_counter()
         with self._cache_lock:
             for o in objects:

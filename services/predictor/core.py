@@ -32,7 +32,6 @@ from eyegrasp import hands as _hands
 from eyegrasp import kinematics
 from eyegrasp.errors import FailedPrecondition, InvalidArgument
 from eyegrasp.hands import T_FLANGE_TCP
-from eyegrasp.safety import SafetyLimits
 from eyegrasp.vocabulary import HANDS, MODEL_KINDS, OBJECT_CLASSES
 from services.predictor import registry
 from services.predictor.checkpoint import LoadedModel, load_network
@@ -190,9 +189,7 @@ class Predictor:
                                  finish=lambda qx: refine(qx)[0],
                                  accept=lambda qx: validate(qx, None, req.hand, self.validation, **ctx,
                                                             grip_by_opening=opening).ok,
-                                 limits=SafetyLimits(table_z=self.validation.table_z,
-                                                     tcp_margin=self.validation.table_margin,
-                                                     link_margin=self.validation.link_margin))
+                                 limits=self.validation.safety_limits())
                 q = cl.raw
                 clear_note = cl.note
             else:

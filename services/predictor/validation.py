@@ -66,6 +66,12 @@ class ValidationConfig:
     grasp_margin: float | None = None  # grasp centre vs cloud bounds, m (None: the hand's)
     jaw_margin: float = 0.002  # two-finger: object wider across the jaws than they open + this: refused, m
 
+    def safety_limits(self) -> safety.SafetyLimits:
+        """The arm's shared safety limits with this config's table and margins: what
+        every joint target checked here (and every MoveJ target of the arm) gets."""
+        return safety.SafetyLimits(table_z=self.table_z, tcp_margin=self.table_margin,
+                                   link_margin=self.link_margin)
+
 
 @dataclass
 class ValidationResult:
@@ -258,10 +264,8 @@ def validate(
     if tcp is not None:
         height = min(height, float(tcp[2, 3] - config.table_z))
     # the shared safety checks: the same ones every MoveJ target of the arm gets
-    limits = safety.SafetyLimits(
-        table_z=config.table_z, tcp_margin=config.table_margin, link_margin=config.link_margin
-    )
-    reasons = safety.check_joint_target(q, T_flange_tool=T_flange_tcp, limits=limits, hand=hand) + reasons
+    reasons = safety.check_joint_target(q, T_flange_tool=T_flange_tcp, limits=config.safety_limits(),
+                                        hand=hand) + reasons
     if tcp is not None and height < config.table_margin:
         reasons.append(
             f"predicted TCP is {height * 1000:.1f} mm above the table; at least "
