@@ -12,6 +12,7 @@ depend on grpc. Joint vectors are (6,) float64, UR order, rad; poses are 4x4 ``T
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -258,7 +259,11 @@ class Cell(Protocol):
         ...
 
     def predict(self, cloud: CloudReading, object_class: str, hand: str, model: str,
-                current: np.ndarray | None, *, timeout: float) -> Call[GraspProposal]: ...
+                current: np.ndarray | None, *, timeout: float,
+                avoid: Sequence[np.ndarray] = ()) -> Call[GraspProposal]:
+        """A network's (or baseline's) grasp of ``cloud``; ``avoid``: TCP poses (4x4,
+        base) of grasps already blocked in this pick, to keep away from."""
+        ...
 
     def plan_grasp(self, *, timeout: float) -> Call[GraspProposal]: ...
 

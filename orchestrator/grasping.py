@@ -188,7 +188,11 @@ class PredictorSource:
         self.name = f"predictor:{model}"
 
     def propose(self, cell, cloud, object_class: str, hand: str,
-                current: np.ndarray | None, *, timeout: float):
+                current: np.ndarray | None, *, timeout: float, avoid: tuple[np.ndarray, ...] = ()):
+        """``avoid``: TCP poses of grasps that were blocked (PredictRequest.avoid)."""
+        if avoid:
+            return cell.predict(cloud, object_class, hand, self.model, current, timeout=timeout,
+                                avoid=avoid)
         return cell.predict(cloud, object_class, hand, self.model, current, timeout=timeout)
 
 
@@ -200,7 +204,8 @@ class OracleSource:
     model = "oracle"
 
     def propose(self, cell, cloud, object_class: str, hand: str,
-                current: np.ndarray | None, *, timeout: float):
+                current: np.ndarray | None, *, timeout: float, avoid: tuple[np.ndarray, ...] = ()):
+        """``avoid`` is not used: the planner plans again on the scene as it is now."""
         return cell.plan_grasp(timeout=timeout)
 
 
@@ -220,7 +225,8 @@ class CentroidSource:
     model = "centroid"
 
     def propose(self, cell, cloud, object_class: str, hand: str,
-                current: np.ndarray | None, *, timeout: float):
+                current: np.ndarray | None, *, timeout: float, avoid: tuple[np.ndarray, ...] = ()):
+        """``avoid`` is not used: the baseline has one grasp per cloud and class."""
         from orchestrator.calls import DoneCall
         from orchestrator.cell import GraspProposal
 

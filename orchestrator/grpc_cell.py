@@ -334,7 +334,7 @@ class GrpcCell:
                            _cloud("perception.Capture", object_class))
 
     def predict(self, cloud: CloudReading, object_class: str, hand: str, model: str,
-                current: np.ndarray | None, *, timeout: float):
+                current: np.ndarray | None, *, timeout: float, avoid: Sequence[np.ndarray] = ()):
         if self.predictor is None:
             return DoneCall("predictor.Predict", error=CallError(
                 "predictor.Predict", "UNAVAILABLE", "no predictor configured"))
@@ -348,6 +348,8 @@ class GrpcCell:
             req.current.CopyFrom(convert.joints_to_proto(current))
         for nb in cloud.neighbours:
             req.obstacles.append(convert.cloud_to_proto(nb, "base"))
+        for T in avoid:  # grasps blocked earlier in this pick
+            req.avoid.append(convert.pose_to_proto(T))
         return self._start("predictor.Predict", self.predictor.Predict, req, timeout, _prediction)
 
     def plan_grasp(self, *, timeout: float):

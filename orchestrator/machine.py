@@ -11,9 +11,13 @@ cancels them when it passes. Outcomes of a state are triggers:
 - ``error``    a call failed (service down, bad reply) or a motion was not completed
                -> FAULT;
 - ``timeout``  the state's deadline passed -> FAULT;
-- ``retry``    (VERIFY_HOLD only) the hold check failed and a retry is left ->
-               REGRASP: lower the object back, release it, back off, and OBSERVE
-               again (re-observe, predict, validate, grasp once more).
+- ``retry``    a retry is left after a failure the next attempt may not repeat ->
+               REGRASP, then OBSERVE again (re-observe, predict, validate, grasp
+               once more). From VERIFY_HOLD (the hold check failed): lower the
+               object back, release it, back off. From GRASP (the hand stopped short
+               of the grasp pose: it met the object or a neighbour) and APPROACH (it
+               stopped short of the pre-grasp): back out the way it came; the next
+               prediction is asked to avoid the blocked grasp (``avoid``).
 
 What the pipeline is given: the camera pose (the observe pose and the hand-eye
 calibration inside perception) and the class to pick (or "any"). On the network and
@@ -113,6 +117,8 @@ TRANSITIONS: Mapping[tuple[State, Trigger], State] = MappingProxyType({
     (S.RELEASE, T.OK): S.RETREAT,
     (S.RETREAT, T.OK): S.DONE,
     (S.VERIFY_HOLD, T.RETRY): S.REGRASP,
+    (S.GRASP, T.RETRY): S.REGRASP,
+    (S.APPROACH, T.RETRY): S.REGRASP,
     (S.REGRASP, T.OK): S.OBSERVE,
     **{(s, T.FAIL): S.FAILED for s in _ACTIVE},
     **{(s, T.ERROR): S.FAULT for s in _ACTIVE},
@@ -145,7 +151,8 @@ class Fault(Exception):
 
 
 class Retry(Exception):
-    """Raised by VERIFY_HOLD: not held, a retry is left (-> REGRASP)."""
+    """Raised by VERIFY_HOLD (not held), GRASP or APPROACH (blocked short of the
+    target): a retry is left (-> REGRASP)."""
 
 
 @dataclass(frozen=True)
@@ -180,6 +187,13 @@ class MachineOptions:
     inside_hold_position: float = 0.05
     # When the hold check fails: release, re-observe and try again this many times.
     hold_retries: int = 1
+    # When the hand is stopped short of the grasp pose or the pre-grasp (it met the
+    # object or a neighbour: "blocked ... short of the target (contact?)"): back out the
+    # way it came, re-observe and try again this many times, asking the grasp source to
+    # avoid the blocked grasp (a network's grasp is turned away from it:
+    # services/predictor/clearance.py). 0: the pick fails there (the grasp) or faults
+    # (the pre-grasp), as before.
+    blocked_retries: int = 1
     # Refuse a grasp whose grasp centre (the TCP) lies further outside the object's
     # cloud bounds than this, m (None: the hand's margin, grasping.grasp_margin)
     grasp_margin: float | None = None
@@ -206,8 +220,10 @@ class MachineOptions:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if not 0.0 <= self.close_force <= 1.0:
             raise ValueError(f"close_force must be in [0, 1], got {self.close_force}")
-        if not (isinstance(self.hold_retries, int) and 0 <= self.hold_retries <= 5):
-            raise ValueError(f"hold_retries must be an integer in 0..5, got {self.hold_retries}")
+        for name in ("hold_retries", "blocked_retries"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 5):
+                raise ValueError(f"{name} must be an integer in 0..5, got {v}")
         bad_cls = [c for c in self.pick_order if c not in OBJECT_CLASSES]
         if bad_cls or len(set(self.pick_order)) != len(self.pick_order):
             raise ValueError(f"pick_order must name distinct classes of {list(OBJECT_CLASSES)}, "
@@ -248,7 +264,7 @@ class MachineOutcome:
     wall: float = 0.0
     cloud: CloudReading | None = None
     snapshot: np.ndarray | None = None  # overview image taken after ``snapshot_after``
-    attempts: int = 0  # grasp attempts (1 + retries after a failed hold check)
+    attempts: int = 0  # grasp attempts (1 + retries after a failed hold check or a blocked grasp)
     first_hold: bool | None = None  # the first attempt's hold check (None: not reached)
 
     @property
@@ -285,6 +301,11 @@ class Machine:
         self.targets: GraspTargets | None = None
         self.holding: bool | None = None
         self.attempts = 0
+        self._hold_failures = 0  # failed hold checks so far
+        self._blocked = 0  # grasps / pre-grasps blocked short of their target so far
+        self._retry_from: State | None = None  # the state whose Retry led to REGRASP
+        #: TCP poses (4x4, base) of the grasps blocked so far: the next prediction avoids them
+        self.avoid: list[np.ndarray] = []
         self._absent: list[str] = []
         self._views: list[np.ndarray] | None = None  # the look-again poses, computed once
         self._inflight: Call[Any] | None = None  # the call a state waits on
@@ -396,6 +417,7 @@ class Machine:
             self._inflight = None
             return Trigger.OK, ""
         except Retry as exc:
+            self._retry_from = state
             return Trigger.RETRY, str(exc)
         except Fail as exc:
             return Trigger.FAIL, str(exc)
@@ -530,7 +552,8 @@ class Machine:
                 else self.cloud.object_class
             try:
                 self.proposal = yield self.source.propose(self.cell, self.cloud, cls, self.hand,
-                                                          self.q, timeout=self.remaining())
+                                                          self.q, timeout=self.remaining(),
+                                                          avoid=tuple(self.avoid))
                 return
             except CallError as err:
                 # a class without a model (e.g. "other"): an outcome of the pick, not a fault
@@ -609,6 +632,8 @@ class Machine:
             if err.code == "INVALID_ARGUMENT":  # the arm's safety gate refused it: bad grasp
                 raise Fail(f"arm refused the pre-grasp: {err.message}") from err
             raise
+        if not m.reached and np.all(np.isfinite(m.q)):
+            self._retry_blocked(m, "pre-grasp")
         self._motion(m, "pre-grasp")
 
     def _grasp(self) -> Generator[Call[Any], Any, None]:
@@ -621,7 +646,21 @@ class Machine:
             raise
         if self._stopped_by_contact(m, self.targets.grasp):  # close anyway
             return
+        if not m.reached and np.all(np.isfinite(m.q)):
+            self._retry_blocked(m, "grasp pose")
         self._motion(m, "grasp pose", task=True)
+
+    def _retry_blocked(self, m: Motion, what: str) -> None:
+        """The hand stopped short of ``what`` (the grasp pose or the pre-grasp): with a
+        ``blocked_retries`` left, remember the grasp to avoid and retry (-> REGRASP)."""
+        if self._blocked >= self.options.blocked_retries:
+            return
+        assert self.targets is not None
+        self.q = m.q
+        self._blocked += 1
+        self.avoid.append(self.targets.T_grasp.copy())
+        raise Retry(f"{what} not reached: {m.reason or 'no reason given'}; backing out and "
+                    f"trying another grasp (attempt {self.attempts + 1})")
 
     def _close(self) -> Generator[Call[Any], Any, None]:
         force = self.options.close_force or (self.proposal.close_force if self.proposal else 0)
@@ -653,9 +692,9 @@ class Machine:
             self.first_hold = self.holding
         if not self.holding:
             why = f"object not held after the lift (gripper at {g.position:.2f})"
-            if self.attempts <= self.options.hold_retries:
-                raise Retry(f"{why}; releasing and trying again "
-                            f"(attempt {self.attempts + 1} of {self.options.hold_retries + 1})")
+            self._hold_failures += 1
+            if self._hold_failures <= self.options.hold_retries:
+                raise Retry(f"{why}; releasing and trying again (attempt {self.attempts + 1})")
             raise Fail(why + (f" (after {self.attempts} attempts)" if self.attempts > 1 else ""))
 
     def _stopped_by_contact(self, m: Motion, target: np.ndarray,
@@ -701,15 +740,35 @@ class Machine:
     def _regrasp(self) -> Generator[Call[Any], Any, None]:
         """After a failed hold check: lower back to the grasp pose (whatever is still in
         the hand goes back onto the table, not dropped from the lift height), release,
-        back off along the approach; the machine then observes again."""
+        back off along the approach. After a grasp blocked short of the grasp pose: back
+        to the pre-grasp, the way it came (MoveJ, the reverse of the move in); after a
+        blocked pre-grasp nothing here (the move to the observe pose that follows is the
+        reverse of the one out). The machine then observes again."""
         assert self.targets is not None
-        m: Motion = yield self.cell.move_l(self.targets.T_grasp, timeout=self.remaining())
+        if self._retry_from is State.GRASP:
+            m: Motion = yield self.cell.move_j(self.targets.pregrasp, timeout=self.remaining())
+            self._motion(m, "back-out to the pre-grasp")
+        if self._retry_from in (State.GRASP, State.APPROACH):
+            if self._by_opening():  # an inside grasp went in with its jaws closed
+                g: GripperReading = yield self.cell.gripper_open(timeout=self.remaining())
+                if g.fault:
+                    raise Fault(f"gripper fault: {g.fault}")
+            self.proposal, self.targets, self.holding, self.cloud = None, None, None, None
+            return
+        m = yield self.cell.move_l(self.targets.T_grasp, timeout=self.remaining())
         if not self._stopped_by_contact(m, self.targets.grasp):
             self.q = m.q  # set down short of the grasp pose: release there
         yield from self._release()
         T_back = self.targets.T_grasp.copy()
         T_back[:3, 3] -= self.options.backoff * T_back[:3, 2]
         m = yield self.cell.move_l(T_back, timeout=self.remaining())
+        if not m.reached and np.all(np.isfinite(m.q)):
+            # the open hand caught on the object (or a neighbour) backing out: rise
+            # straight up from where it stopped instead
+            T_up = tcp_of(m.q, self.poses.T_flange_tcp)
+            T_up[2, 3] += self.options.retreat
+            m = yield self.cell.move_l(T_up, timeout=self.remaining())
+            self._motion(m, "rise after a blocked back-off")
         self._motion(m, "back-off after the release")
         self.proposal, self.targets, self.holding, self.cloud = None, None, None, None
 

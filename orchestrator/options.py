@@ -53,6 +53,9 @@ class OrchestratorOptions:
     close_force: float = 0.0
     # a failed hold check: release, re-observe and try again this many times (0 = off)
     hold_retries: int = 1
+    # the hand stopped short of the grasp pose or the pre-grasp (blocked by contact): back
+    # out, re-observe and try again this many times, the blocked grasp avoided (0 = off)
+    blocked_retries: int = 1
     # picking "any": the classes looked for first (MachineOptions.pick_order); [] = the
     # detector's best detection
     pick_order: list[str] = field(default_factory=list)
@@ -110,6 +113,7 @@ class OrchestratorOptions:
         return MachineOptions(timeouts=timeouts, backoff=self.backoff, lift=self.lift,
                               retreat=self.retreat, close_force=self.close_force,
                               hold_retries=self.hold_retries,
+                              blocked_retries=self.blocked_retries,
                               pick_order=tuple(self.pick_order),
                               look_again=tuple(float(a) for a in self.look_again))
 

@@ -337,9 +337,9 @@ class RecordingCell:
         return self._observe(self.inner.gripper_state(timeout=timeout), self.rec.gripper)
 
     def predict(self, cloud: Any, object_class: str, hand: str, model: str, current: Any, *,
-                timeout: float) -> Any:
+                timeout: float, **kw: Any) -> Any:
         self.hand = hand
-        call = self.inner.predict(cloud, object_class, hand, model, current, timeout=timeout)
+        call = self.inner.predict(cloud, object_class, hand, model, current, timeout=timeout, **kw)
         return self._observe(call, lambda p: self.rec.grasp(p, hand, p.tcp))
 
     def plan_grasp(self, *, timeout: float) -> Any:

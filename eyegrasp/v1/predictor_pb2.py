@@ -25,33 +25,33 @@ _sym_db = _symbol_database.Default()
 from eyegrasp.v1 import common_pb2 as eyegrasp_dot_v1_dot_common__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1b\x65yegrasp/v1/predictor.proto\x12\x0b\x65yegrasp.v1\x1a\x18\x65yegrasp/v1/common.proto\"\xad\x02\n\x0ePredictRequest\x12(\n\x05\x63loud\x18\x01 \x01(\x0b\x32\x17.eyegrasp.v1.PointCloudH\x00\x12\x12\n\x08\x63loud_id\x18\x02 \x01(\tH\x00\x12.\n\x0cobject_class\x18\x03 \x01(\x0e\x32\x18.eyegrasp.v1.ObjectClass\x12&\n\x04hand\x18\x04 \x01(\x0e\x32\x18.eyegrasp.v1.GripperKind\x12%\n\x05model\x18\x05 \x01(\x0e\x32\x16.eyegrasp.v1.ModelKind\x12(\n\x07\x63urrent\x18\x06 \x01(\x0b\x32\x17.eyegrasp.v1.JointState\x12*\n\tobstacles\x18\x07 \x03(\x0b\x32\x17.eyegrasp.v1.PointCloudB\x08\n\x06source\"S\n\nValidation\x12\n\n\x02ok\x18\x01 \x01(\x08\x12\x0f\n\x07reasons\x18\x02 \x03(\t\x12\x14\n\x0c\x66k_tcp_error\x18\x03 \x01(\x01\x12\x12\n\ntcp_height\x18\x04 \x01(\x01\"\x9b\x02\n\nPrediction\x12\'\n\x06joints\x18\x01 \x01(\x0b\x32\x17.eyegrasp.v1.JointState\x12\x1e\n\x03tcp\x18\x02 \x01(\x0b\x32\x11.eyegrasp.v1.Pose\x12\x10\n\x08model_id\x18\x03 \x01(\t\x12%\n\x05model\x18\x04 \x01(\x0e\x32\x16.eyegrasp.v1.ModelKind\x12+\n\nvalidation\x18\x05 \x01(\x0b\x32\x17.eyegrasp.v1.Validation\x12\x16\n\x0einference_time\x18\x06 \x01(\x01\x12(\n\tgrip_mode\x18\x07 \x01(\x0e\x32\x15.eyegrasp.v1.GripMode\x12\x1c\n\x14grip_mode_confidence\x18\x08 \x01(\x01\"D\n\x13PredictBatchRequest\x12-\n\x08requests\x18\x01 \x03(\x0b\x32\x1b.eyegrasp.v1.PredictRequest\"D\n\x14PredictBatchResponse\x12,\n\x0bpredictions\x18\x01 \x03(\x0b\x32\x17.eyegrasp.v1.Prediction\"\x13\n\x11ListModelsRequest\"\xb3\x02\n\tModelInfo\x12\x10\n\x08model_id\x18\x01 \x01(\t\x12%\n\x05model\x18\x02 \x01(\x0e\x32\x16.eyegrasp.v1.ModelKind\x12.\n\x0cobject_class\x18\x03 \x01(\x0e\x32\x18.eyegrasp.v1.ObjectClass\x12&\n\x04hand\x18\x04 \x01(\x0e\x32\x18.eyegrasp.v1.GripperKind\x12\x0e\n\x06output\x18\x05 \x01(\t\x12\x12\n\nnum_points\x18\x07 \x01(\r\x12\x10\n\x08val_loss\x18\x08 \x01(\x01\x12\x14\n\x0c\x63ode_version\x18\t \x01(\t\x12\x0e\n\x06sha256\x18\n \x01(\t\x12\x14\n\x0c\x64\x61taset_hash\x18\x0b \x01(\t\x12\x11\n\tgrip_head\x18\x0c \x01(\x08J\x04\x08\x06\x10\x07R\ncheckpoint\"<\n\x12ListModelsResponse\x12&\n\x06models\x18\x01 \x03(\x0b\x32\x16.eyegrasp.v1.ModelInfo*h\n\tModelKind\x12\x1a\n\x16MODEL_KIND_UNSPECIFIED\x10\x00\x12\x12\n\x0eMODEL_KIND_CNN\x10\x01\x12\x17\n\x13MODEL_KIND_MIN_PNET\x10\x02\x12\x12\n\x0eMODEL_KIND_OBB\x10\x03*N\n\x08GripMode\x12\x19\n\x15GRIP_MODE_UNSPECIFIED\x10\x00\x12\x13\n\x0fGRIP_MODE_CLOSE\x10\x01\x12\x12\n\x0eGRIP_MODE_OPEN\x10\x02\x32\xf7\x01\n\x10PredictorService\x12?\n\x07Predict\x12\x1b.eyegrasp.v1.PredictRequest\x1a\x17.eyegrasp.v1.Prediction\x12S\n\x0cPredictBatch\x12 .eyegrasp.v1.PredictBatchRequest\x1a!.eyegrasp.v1.PredictBatchResponse\x12M\n\nListModels\x12\x1e.eyegrasp.v1.ListModelsRequest\x1a\x1f.eyegrasp.v1.ListModelsResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1b\x65yegrasp/v1/predictor.proto\x12\x0b\x65yegrasp.v1\x1a\x18\x65yegrasp/v1/common.proto\"\xcf\x02\n\x0ePredictRequest\x12(\n\x05\x63loud\x18\x01 \x01(\x0b\x32\x17.eyegrasp.v1.PointCloudH\x00\x12\x12\n\x08\x63loud_id\x18\x02 \x01(\tH\x00\x12.\n\x0cobject_class\x18\x03 \x01(\x0e\x32\x18.eyegrasp.v1.ObjectClass\x12&\n\x04hand\x18\x04 \x01(\x0e\x32\x18.eyegrasp.v1.GripperKind\x12%\n\x05model\x18\x05 \x01(\x0e\x32\x16.eyegrasp.v1.ModelKind\x12(\n\x07\x63urrent\x18\x06 \x01(\x0b\x32\x17.eyegrasp.v1.JointState\x12*\n\tobstacles\x18\x07 \x03(\x0b\x32\x17.eyegrasp.v1.PointCloud\x12 \n\x05\x61void\x18\x08 \x03(\x0b\x32\x11.eyegrasp.v1.PoseB\x08\n\x06source\"S\n\nValidation\x12\n\n\x02ok\x18\x01 \x01(\x08\x12\x0f\n\x07reasons\x18\x02 \x03(\t\x12\x14\n\x0c\x66k_tcp_error\x18\x03 \x01(\x01\x12\x12\n\ntcp_height\x18\x04 \x01(\x01\"\x9b\x02\n\nPrediction\x12\'\n\x06joints\x18\x01 \x01(\x0b\x32\x17.eyegrasp.v1.JointState\x12\x1e\n\x03tcp\x18\x02 \x01(\x0b\x32\x11.eyegrasp.v1.Pose\x12\x10\n\x08model_id\x18\x03 \x01(\t\x12%\n\x05model\x18\x04 \x01(\x0e\x32\x16.eyegrasp.v1.ModelKind\x12+\n\nvalidation\x18\x05 \x01(\x0b\x32\x17.eyegrasp.v1.Validation\x12\x16\n\x0einference_time\x18\x06 \x01(\x01\x12(\n\tgrip_mode\x18\x07 \x01(\x0e\x32\x15.eyegrasp.v1.GripMode\x12\x1c\n\x14grip_mode_confidence\x18\x08 \x01(\x01\"D\n\x13PredictBatchRequest\x12-\n\x08requests\x18\x01 \x03(\x0b\x32\x1b.eyegrasp.v1.PredictRequest\"D\n\x14PredictBatchResponse\x12,\n\x0bpredictions\x18\x01 \x03(\x0b\x32\x17.eyegrasp.v1.Prediction\"\x13\n\x11ListModelsRequest\"\xb3\x02\n\tModelInfo\x12\x10\n\x08model_id\x18\x01 \x01(\t\x12%\n\x05model\x18\x02 \x01(\x0e\x32\x16.eyegrasp.v1.ModelKind\x12.\n\x0cobject_class\x18\x03 \x01(\x0e\x32\x18.eyegrasp.v1.ObjectClass\x12&\n\x04hand\x18\x04 \x01(\x0e\x32\x18.eyegrasp.v1.GripperKind\x12\x0e\n\x06output\x18\x05 \x01(\t\x12\x12\n\nnum_points\x18\x07 \x01(\r\x12\x10\n\x08val_loss\x18\x08 \x01(\x01\x12\x14\n\x0c\x63ode_version\x18\t \x01(\t\x12\x0e\n\x06sha256\x18\n \x01(\t\x12\x14\n\x0c\x64\x61taset_hash\x18\x0b \x01(\t\x12\x11\n\tgrip_head\x18\x0c \x01(\x08J\x04\x08\x06\x10\x07R\ncheckpoint\"<\n\x12ListModelsResponse\x12&\n\x06models\x18\x01 \x03(\x0b\x32\x16.eyegrasp.v1.ModelInfo*h\n\tModelKind\x12\x1a\n\x16MODEL_KIND_UNSPECIFIED\x10\x00\x12\x12\n\x0eMODEL_KIND_CNN\x10\x01\x12\x17\n\x13MODEL_KIND_MIN_PNET\x10\x02\x12\x12\n\x0eMODEL_KIND_OBB\x10\x03*N\n\x08GripMode\x12\x19\n\x15GRIP_MODE_UNSPECIFIED\x10\x00\x12\x13\n\x0fGRIP_MODE_CLOSE\x10\x01\x12\x12\n\x0eGRIP_MODE_OPEN\x10\x02\x32\xf7\x01\n\x10PredictorService\x12?\n\x07Predict\x12\x1b.eyegrasp.v1.PredictRequest\x1a\x17.eyegrasp.v1.Prediction\x12S\n\x0cPredictBatch\x12 .eyegrasp.v1.PredictBatchRequest\x1a!.eyegrasp.v1.PredictBatchResponse\x12M\n\nListModels\x12\x1e.eyegrasp.v1.ListModelsRequest\x1a\x1f.eyegrasp.v1.ListModelsResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'eyegrasp.v1.predictor_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_MODELKIND']._serialized_start=1278
-  _globals['_MODELKIND']._serialized_end=1382
-  _globals['_GRIPMODE']._serialized_start=1384
-  _globals['_GRIPMODE']._serialized_end=1462
+  _globals['_MODELKIND']._serialized_start=1312
+  _globals['_MODELKIND']._serialized_end=1416
+  _globals['_GRIPMODE']._serialized_start=1418
+  _globals['_GRIPMODE']._serialized_end=1496
   _globals['_PREDICTREQUEST']._serialized_start=71
-  _globals['_PREDICTREQUEST']._serialized_end=372
-  _globals['_VALIDATION']._serialized_start=374
-  _globals['_VALIDATION']._serialized_end=457
-  _globals['_PREDICTION']._serialized_start=460
-  _globals['_PREDICTION']._serialized_end=743
-  _globals['_PREDICTBATCHREQUEST']._serialized_start=745
-  _globals['_PREDICTBATCHREQUEST']._serialized_end=813
-  _globals['_PREDICTBATCHRESPONSE']._serialized_start=815
-  _globals['_PREDICTBATCHRESPONSE']._serialized_end=883
-  _globals['_LISTMODELSREQUEST']._serialized_start=885
-  _globals['_LISTMODELSREQUEST']._serialized_end=904
-  _globals['_MODELINFO']._serialized_start=907
-  _globals['_MODELINFO']._serialized_end=1214
-  _globals['_LISTMODELSRESPONSE']._serialized_start=1216
-  _globals['_LISTMODELSRESPONSE']._serialized_end=1276
-  _globals['_PREDICTORSERVICE']._serialized_start=1465
-  _globals['_PREDICTORSERVICE']._serialized_end=1712
+  _globals['_PREDICTREQUEST']._serialized_end=406
+  _globals['_VALIDATION']._serialized_start=408
+  _globals['_VALIDATION']._serialized_end=491
+  _globals['_PREDICTION']._serialized_start=494
+  _globals['_PREDICTION']._serialized_end=777
+  _globals['_PREDICTBATCHREQUEST']._serialized_start=779
+  _globals['_PREDICTBATCHREQUEST']._serialized_end=847
+  _globals['_PREDICTBATCHRESPONSE']._serialized_start=849
+  _globals['_PREDICTBATCHRESPONSE']._serialized_end=917
+  _globals['_LISTMODELSREQUEST']._serialized_start=919
+  _globals['_LISTMODELSREQUEST']._serialized_end=938
+  _globals['_MODELINFO']._serialized_start=941
+  _globals['_MODELINFO']._serialized_end=1248
+  _globals['_LISTMODELSRESPONSE']._serialized_start=1250
+  _globals['_LISTMODELSRESPONSE']._serialized_end=1310
+  _globals['_PREDICTORSERVICE']._serialized_start=1499
+  _globals['_PREDICTORSERVICE']._serialized_end=1746
 # @@protoc_insertion_point(module_scope)

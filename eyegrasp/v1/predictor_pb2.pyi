@@ -29,7 +29,7 @@ GRIP_MODE_CLOSE: GripMode
 GRIP_MODE_OPEN: GripMode
 
 class PredictRequest(_message.Message):
-    __slots__ = ("cloud", "cloud_id", "object_class", "hand", "model", "current", "obstacles")
+    __slots__ = ("cloud", "cloud_id", "object_class", "hand", "model", "current", "obstacles", "avoid")
     CLOUD_FIELD_NUMBER: _ClassVar[int]
     CLOUD_ID_FIELD_NUMBER: _ClassVar[int]
     OBJECT_CLASS_FIELD_NUMBER: _ClassVar[int]
@@ -37,6 +37,7 @@ class PredictRequest(_message.Message):
     MODEL_FIELD_NUMBER: _ClassVar[int]
     CURRENT_FIELD_NUMBER: _ClassVar[int]
     OBSTACLES_FIELD_NUMBER: _ClassVar[int]
+    AVOID_FIELD_NUMBER: _ClassVar[int]
     cloud: _common_pb2.PointCloud
     cloud_id: str
     object_class: _common_pb2.ObjectClass
@@ -44,7 +45,8 @@ class PredictRequest(_message.Message):
     model: ModelKind
     current: _common_pb2.JointState
     obstacles: _containers.RepeatedCompositeFieldContainer[_common_pb2.PointCloud]
-    def __init__(self, cloud: _Optional[_Union[_common_pb2.PointCloud, _Mapping]] = ..., cloud_id: _Optional[str] = ..., object_class: _Optional[_Union[_common_pb2.ObjectClass, str]] = ..., hand: _Optional[_Union[_common_pb2.GripperKind, str]] = ..., model: _Optional[_Union[ModelKind, str]] = ..., current: _Optional[_Union[_common_pb2.JointState, _Mapping]] = ..., obstacles: _Optional[_Iterable[_Union[_common_pb2.PointCloud, _Mapping]]] = ...) -> None: ...
+    avoid: _containers.RepeatedCompositeFieldContainer[_common_pb2.Pose]
+    def __init__(self, cloud: _Optional[_Union[_common_pb2.PointCloud, _Mapping]] = ..., cloud_id: _Optional[str] = ..., object_class: _Optional[_Union[_common_pb2.ObjectClass, str]] = ..., hand: _Optional[_Union[_common_pb2.GripperKind, str]] = ..., model: _Optional[_Union[ModelKind, str]] = ..., current: _Optional[_Union[_common_pb2.JointState, _Mapping]] = ..., obstacles: _Optional[_Iterable[_Union[_common_pb2.PointCloud, _Mapping]]] = ..., avoid: _Optional[_Iterable[_Union[_common_pb2.Pose, _Mapping]]] = ...) -> None: ...
 
 class Validation(_message.Message):
     __slots__ = ("ok", "reasons", "fk_tcp_error", "tcp_height")

@@ -13,7 +13,10 @@ network's grasp turned by :attr:`ClearanceConfig.turns` and keeps the turn of fe
 neighbour points inside the open hand (:func:`eyegrasp.hands.open_hand_shapes`, grown
 by ``margin``) along the approach (``steps`` poses from the pre-grasp, ``backoff`` back
 along the approach and ``side_rise`` up for a side grasp, as the orchestrator plans it,
-to the grasp) and the lift; ties go to the smaller turn. A turn is taken only when it
+to the grasp) and the lift; ties go to the smaller turn. A grasp near one of ``avoid``
+(grasps blocked earlier in the same pick: the hand met something this check did not
+see, e.g. the far side of a neighbour the camera cannot see, or the target itself)
+ranks after every grasp that is not, whatever its points (:func:`near_avoided`). A turn is taken only when it
 passes ``accept`` (the predictor's validation) and its pre-grasp and lift are reachable
 and pass the arm's checks (:func:`path_safe`), and a five-finger side grasp only up to
 45 deg clockwise of the radial approach (:attr:`ClearanceConfig.five_side_min_offset`:
@@ -43,8 +46,8 @@ from eyegrasp import hands, kinematics, safety
 from eyegrasp.errors import InvalidArgument
 from eyegrasp.transforms import rot_z
 
-__all__ = ["ClearanceConfig", "ClearanceResult", "approach_offset", "approach_poses", "clear_grasp",
-           "hand_hits", "neighbour_points", "path_safe"]
+__all__ = ["ClearanceConfig", "ClearanceResult", "approach_offset", "approach_poses", "check_avoid",
+           "clear_grasp", "hand_hits", "near_avoided", "neighbour_points", "path_safe"]
 
 
 @dataclass(frozen=True)
@@ -68,6 +71,11 @@ class ClearanceConfig:
     #: 10/20, -40 deg 20/20, -20 deg 20/20, 0 deg 19/20, +20 deg 18/18, +40 deg 20/20,
     #: +60 deg 20/20, +80 deg 15/16 (docs/predictor.md).
     five_side_min_offset: float = -0.75
+    #: a grasp whose TCP is within ``avoid_distance`` (m) of a blocked grasp's and whose
+    #: orientation is within ``avoid_angle`` (rad) of it is that grasp again: the
+    #: smallest turn tried (20 deg) is not taken, the next (40 deg) is
+    avoid_distance: float = 0.03
+    avoid_angle: float = 0.44
 
 
 @dataclass
@@ -78,6 +86,33 @@ class ClearanceResult:
     hits: int  # neighbour points inside the open hand at the chosen grasp
     hits_before: int  # ... at the grasp as it came
     note: str
+
+
+def check_avoid(avoid: np.ndarray) -> None:
+    """Raises InvalidArgument unless ``avoid`` is (K, 4, 4) rigid transforms, K <= 8."""
+    a = np.asarray(avoid, dtype=np.float64)
+    if a.ndim != 3 or a.shape[1:] != (4, 4) or len(a) > 8:
+        raise InvalidArgument(f"avoid must be at most 8 poses of shape (4, 4), got {a.shape}")
+    for k, T in enumerate(a):
+        if (not np.all(np.isfinite(T)) or not np.allclose(T[3], [0, 0, 0, 1])
+                or not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6)
+                or np.linalg.det(T[:3, :3]) < 0):
+            raise InvalidArgument(f"avoid[{k}] is not a finite rigid transform")
+
+
+def near_avoided(T: np.ndarray, avoid: np.ndarray | None,
+                 cfg: ClearanceConfig = ClearanceConfig()) -> bool:
+    """True when TCP pose ``T`` is within ``avoid_distance`` and ``avoid_angle`` (the
+    angle of the rotation between them) of one of the ``avoid`` poses."""
+    if avoid is None:
+        return False
+    for A in np.asarray(avoid, dtype=np.float64).reshape(-1, 4, 4):
+        if np.linalg.norm(T[:3, 3] - A[:3, 3]) > cfg.avoid_distance:
+            continue
+        c = (np.trace(A[:3, :3].T @ T[:3, :3]) - 1.0) / 2.0
+        if float(np.arccos(np.clip(c, -1.0, 1.0))) <= cfg.avoid_angle:
+            return True
+    return False
 
 
 def neighbour_points(obstacles: np.ndarray | None, cloud: np.ndarray, T_tcp: np.ndarray,
@@ -179,14 +214,17 @@ def clear_grasp(q: np.ndarray, obstacles: np.ndarray | None, cloud: np.ndarray, 
                 finish: Callable[[np.ndarray], np.ndarray] | None = None,
                 accept: Callable[[np.ndarray], bool] | None = None,
                 limits: safety.SafetyLimits = safety.DEFAULT_LIMITS,
-                cfg: ClearanceConfig = ClearanceConfig()) -> ClearanceResult:
+                cfg: ClearanceConfig = ClearanceConfig(),
+                avoid: np.ndarray | None = None) -> ClearanceResult:
     """The grasp ``q`` (joints, after ``finish``: the refinement) turned about the
     vertical through ``pivot_xy`` (None: the TCP's) so that the open hand meets the
     fewest ``obstacles`` points (:func:`neighbour_points`) on the way in and up; ``q``
     finished and unturned when it meets none, when there are none, or when no turn is
     better. ``finish`` maps a turned grasp's joints to the grasp to check (identity by
     default); ``accept`` (e.g. the predictor's validation) refuses a candidate, and so
-    does :func:`path_safe` (its pre-grasp or lift unreachable or unsafe), with ``limits``."""
+    does :func:`path_safe` (its pre-grasp or lift unreachable or unsafe), with ``limits``.
+    A candidate near one of ``avoid`` (:func:`near_avoided`) ranks after every one that
+    is not; ``q`` near one is turned even with no neighbour points."""
     q = np.asarray(q, dtype=np.float64)
     finish = finish or (lambda x: x)
     q0 = finish(q)
@@ -194,14 +232,15 @@ def clear_grasp(q: np.ndarray, obstacles: np.ndarray | None, cloud: np.ndarray, 
         return ClearanceResult(q0, q, 0.0, 0, 0, "")
     T0 = kinematics.fk(q0, T_flange_tcp)
     pts = neighbour_points(obstacles, cloud, T0, cfg)
-    if not len(pts):
+    avoided0 = near_avoided(T0, avoid, cfg)
+    if not len(pts) and not avoided0:
         return ClearanceResult(q0, q, 0.0, 0, 0, "")
     hits0 = hand_hits(approach_poses(T0, cfg), pts, hand, T_flange_tcp, cfg.margin)
-    if hits0 == 0:
+    if hits0 == 0 and not avoided0:
         return ClearanceResult(q0, q, 0.0, 0, 0, "clear of the neighbours")
     T_net = kinematics.fk(q, T_flange_tcp)
     pivot = T_net[:2, 3] if pivot_xy is None else np.asarray(pivot_xy, dtype=np.float64)[:2]
-    best = (hits0, 0.0, q0, q)
+    best = ((avoided0, hits0), 0.0, q0, q)
     for turn in cfg.turns:
         try:
             qt = kinematics.ik_closest(_turned(T_net, pivot, turn), q, T_flange_tcp)
@@ -215,15 +254,18 @@ def clear_grasp(q: np.ndarray, obstacles: np.ndarray | None, cloud: np.ndarray, 
                 and approach_offset(Tf) < cfg.five_side_min_offset):
             continue  # see ClearanceConfig.five_side_min_offset
         h = hand_hits(approach_poses(Tf, cfg), pts, hand, T_flange_tcp, cfg.margin)
-        if h < best[0] and (accept is None or accept(qf)) and not path_safe(qf, hand, T_flange_tcp,
-                                                                           limits, cfg):
-            best = (h, turn, qf, qt)
-            if h == 0:
+        cost = (near_avoided(Tf, avoid, cfg), h)
+        if cost < best[0] and (accept is None or accept(qf)) and not path_safe(qf, hand, T_flange_tcp,
+                                                                              limits, cfg):
+            best = (cost, turn, qf, qt)
+            if cost == (False, 0):
                 break  # turns come smallest first
-    h, turn, qb, raw = best
+    (av, h), turn, qb, raw = best
     if turn == 0.0:
-        return ClearanceResult(q0, q, 0.0, hits0, hits0,
-                               f"{hits0} neighbour points in the open hand; no turn is clearer")
+        why = ("the grasp blocked before; no turn away from it is valid" if avoided0 else
+               f"{hits0} neighbour points in the open hand; no turn is clearer")
+        return ClearanceResult(q0, q, 0.0, hits0, hits0, why)
+    away = " away from the blocked grasp" if avoided0 and not av else ""
     return ClearanceResult(qb, raw, turn, h, hits0,
-                           f"turned {np.degrees(turn):+.0f} deg about the object's axis: "
+                           f"turned {np.degrees(turn):+.0f} deg about the object's axis{away}: "
                            f"{hits0} -> {h} neighbour points in the open hand")

@@ -15,7 +15,9 @@ rim (``refine_rim``), a two-finger top-down grasp of an ``other`` object turned 
 jaws close across the cloud's narrow axis (``refine_jaws``); validation runs on the
 grasp that is returned. A request with ``obstacles`` (the neighbours' points) gets a
 joint grasp turned about the object's axis until its open hand meets the fewest of them,
-each turn refined and validated as above (:mod:`clearance`, option ``clearance``).
+each turn refined and validated as above (:mod:`clearance`, option ``clearance``); one
+with ``avoid`` (the TCP poses of grasps blocked earlier in the pick) a grasp turned away
+from them.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from eyegrasp.hands import T_FLANGE_TCP
 from eyegrasp.vocabulary import HANDS, MODEL_KINDS, OBJECT_CLASSES
 from services.predictor import registry
 from services.predictor.checkpoint import LoadedModel, load_network
-from services.predictor.clearance import clear_grasp
+from services.predictor.clearance import check_avoid, clear_grasp
 from services.predictor.refine import (
     refine_inside_grasp,
     refine_jaw_axis,
@@ -69,6 +71,9 @@ class Request:
     #: points of the neighbouring objects (M, 3, base frame; the capture's other
     #: detections), or None: the grasp is turned clear of them (clearance.py)
     obstacles: np.ndarray | None = None
+    #: TCP poses (K, 4, 4, base frame) of grasps blocked earlier in the pick, or None:
+    #: a grasp near one is turned away from it (clearance.py)
+    avoid: np.ndarray | None = None
 
 
 @dataclass
@@ -178,7 +183,8 @@ class Predictor:
                 return qx, ""
 
             q = y.copy()
-            if self.clearance and req.obstacles is not None and len(req.obstacles):
+            if self.clearance and ((req.obstacles is not None and len(req.obstacles))
+                                   or (req.avoid is not None and len(req.avoid))):
                 # turned about the object's axis, clear of the neighbours (clearance.py);
                 # each candidate refined as the grasp would be, and validated
                 pivot = None
@@ -189,7 +195,7 @@ class Predictor:
                                  finish=lambda qx: refine(qx)[0],
                                  accept=lambda qx: validate(qx, None, req.hand, self.validation, **ctx,
                                                             grip_by_opening=opening).ok,
-                                 limits=self.validation.safety_limits())
+                                 limits=self.validation.safety_limits(), avoid=req.avoid)
                 q = cl.raw
                 clear_note = cl.note
             else:
@@ -246,6 +252,8 @@ class Predictor:
                 self._check_current(r)
                 if r.obstacles is not None and (np.ndim(r.obstacles) != 2 or np.shape(r.obstacles)[1] != 3):
                     raise InvalidArgument(f"obstacles must have shape (M, 3), got {np.shape(r.obstacles)}")
+                if r.avoid is not None:
+                    check_avoid(r.avoid)
             except (InvalidArgument, FailedPrecondition) as exc:
                 if len(requests) > 1:
                     raise type(exc)(f"request {i}: {exc}") from exc

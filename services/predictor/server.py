@@ -29,6 +29,7 @@ from eyegrasp.convert import (
     cloud_from_proto,
     joints_from_proto,
     joints_to_proto,
+    pose_from_proto,
     pose_to_proto,
 )
 from eyegrasp.errors import (
@@ -56,6 +57,8 @@ KIND_NAMES = MODEL_KIND_FROM_PROTO
 KIND_ENUMS = MODEL_KIND_TO_PROTO
 
 
+#: The most blocked grasps a request may name (PredictRequest.avoid).
+MAX_AVOID = 8
 #: The most neighbour points a request may carry (PredictRequest.obstacles, all clouds).
 MAX_OBSTACLE_POINTS = 100_000
 
@@ -229,7 +232,16 @@ class PredictorServicer(predictor_pb2_grpc.PredictorServiceServicer):
             if len(obstacles) > MAX_OBSTACLE_POINTS:
                 raise ResourceExhausted(f"obstacles have {len(obstacles)} points in all, at most "
                                         f"{MAX_OBSTACLE_POINTS} accepted")
-        return Request(cloud, class_name(cls_value), hand, kind_name(req.model), current, obstacles)
+        if len(req.avoid) > MAX_AVOID:
+            raise InvalidArgument(f"avoid has {len(req.avoid)} poses, at most {MAX_AVOID} accepted")
+        avoid = []
+        for k, pose in enumerate(req.avoid):
+            try:
+                avoid.append(pose_from_proto(pose))
+            except InvalidArgument as exc:
+                raise InvalidArgument(f"avoid[{k}]: {exc}") from None
+        return Request(cloud, class_name(cls_value), hand, kind_name(req.model), current, obstacles,
+                       avoid=np.array(avoid) if avoid else None)
 
     def Predict(
         self, request: predictor_pb2.PredictRequest, context: grpc.ServicerContext

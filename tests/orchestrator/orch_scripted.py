@@ -101,6 +101,7 @@ class ScriptedCell:
         self.detected_class = "ball"  # what the fake detector reports for a pick of "any"
         self.capture_names: list[str] = []  # the object_name of every capture
         self.grip_by_opening = False  # the grip mode the fake predictor returns
+        self.avoided: list[tuple[np.ndarray, ...]] = []  # the avoid of every predict
 
     def on(self, state: Any, method: str, **kw: Any) -> None:
         self.rules[(state, method)] = Rule(**kw)
@@ -162,7 +163,8 @@ class ScriptedCell:
                              if np.all(np.isfinite(self.grasp_q)) else None,
                              grip_by_opening=self.grip_by_opening)
 
-    def predict(self, cloud, object_class, hand, model, current, *, timeout):
+    def predict(self, cloud, object_class, hand, model, current, *, timeout, avoid=()):
+        self.avoided.append(tuple(np.asarray(T).copy() for T in avoid))
         return self._issue("predict", timeout, self._proposal, cloud, object_class, hand, model)
 
     def plan_grasp(self, *, timeout):

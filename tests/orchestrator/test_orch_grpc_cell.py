@@ -131,3 +131,26 @@ def test_settled_motion_that_hangs_is_cancelled(servers) -> None:
         cell.close()
     assert r.final_state == "fault" and r.failed_state == "home" and r.arm_stopped
     assert fs.script.cancelled == ["MoveJ"] and "Step" not in fs.script.calls
+
+
+def test_the_blocked_grasps_go_to_the_predictor_as_avoid_poses(servers) -> None:
+    """GrpcCell.predict puts each pose of ``avoid`` on the wire (PredictRequest.avoid)."""
+    from eyegrasp.convert import pose_from_proto
+    from orchestrator.cell import CloudReading
+
+    fs, cell = servers
+    xyz = np.zeros((3000, 3), np.float32) + np.float32([-0.45, -0.05, 0.05])
+    cloud = CloudReading("", xyz, "ball", xyz.mean(0), 3000)
+    T = np.eye(4)
+    T[:3, 3] = [-0.45, -0.05, 0.12]
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # pointing down
+    call = cell.predict(cloud, "ball", "five_finger", "cnn", None, timeout=5.0, avoid=(T,))
+    assert call.wait(5.0)
+    call.result()
+    req = fs.predictor.requests[-1]
+    assert len(req.avoid) == 1
+    np.testing.assert_allclose(pose_from_proto(req.avoid[0]), T, atol=1e-9)
+    call = cell.predict(cloud, "ball", "five_finger", "cnn", None, timeout=5.0)
+    assert call.wait(5.0)
+    call.result()
+    assert len(fs.predictor.requests[-1].avoid) == 0

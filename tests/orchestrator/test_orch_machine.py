@@ -24,7 +24,7 @@ from orchestrator.machine import (
 )
 
 ACTIVE = [s for s in State if s not in TERMINAL]
-# the states of a pick that goes right first time (REGRASP only follows a failed hold)
+# the states of a pick that goes right first time (REGRASP only follows a retry)
 HAPPY = [s for s in ACTIVE if s is not State.REGRASP]
 SEQUENCE = [*HAPPY, State.DONE]
 
@@ -66,8 +66,10 @@ def test_table_is_the_documented_sequence() -> None:
         assert TRANSITIONS[(s, Trigger.ERROR)] is State.FAULT
         assert TRANSITIONS[(s, Trigger.TIMEOUT)] is State.FAULT
     assert TRANSITIONS[(State.VERIFY_HOLD, Trigger.RETRY)] is State.REGRASP
+    assert TRANSITIONS[(State.GRASP, Trigger.RETRY)] is State.REGRASP
+    assert TRANSITIONS[(State.APPROACH, Trigger.RETRY)] is State.REGRASP
     assert TRANSITIONS[(State.REGRASP, Trigger.OK)] is State.OBSERVE
-    assert len(TRANSITIONS) == 4 * len(ACTIVE) + 1
+    assert len(TRANSITIONS) == 4 * len(ACTIVE) + 3
     assert set(DEFAULT_TIMEOUTS) == set(ACTIVE)
 
 
@@ -213,11 +215,14 @@ def test_unavailable_service_in_every_state_faults(state: State) -> None:
     (State.HOME, "move_j"), (State.OBSERVE, "move_j"), (State.APPROACH, "move_j"),
     (State.TRANSPORT, "move_j"), (State.RETREAT, "move_l")])
 def test_motion_not_reached_is_a_fault(state: State, method: str) -> None:
+    """(A pre-grasp not reached is retried once first, and faults the second time.)"""
     cell, m = make()
     cell.on(state, method, value=Motion(False, "protective stop", 0.3, np.zeros(6)))
     out = m.run()
     assert out.final is State.FAULT and out.failed_state is state
     assert "protective stop" in out.reason
+    if state is State.APPROACH:
+        assert out.attempts == 2 and [s.state for s in out.steps].count("regrasp") == 1
 
 
 @pytest.mark.parametrize("state,method", [
@@ -312,13 +317,80 @@ def test_grasp_outside_workspace_fails() -> None:
     assert out.failed_state is State.VALIDATE and "workspace" in out.reason
 
 
-def test_grasp_pose_not_reached_is_a_task_failure() -> None:
-    cell, m = make()
+@pytest.mark.parametrize("retries", [0, 1, 2])
+def test_grasp_pose_not_reached_is_a_task_failure(retries: int) -> None:
+    """... after ``blocked_retries`` retries, each from a new observation."""
+    cell, m = make(options=MachineOptions(blocked_retries=retries))
     far = GRASP_Q + np.array([0, 0, 0.2, 0, 0, 0])
     cell.on(State.GRASP, "move_j", value=Motion(False, "blocked (contact?)", 0.4, far))
     out = m.run()
     assert out.final is State.FAILED and out.failed_state is State.GRASP
-    assert "blocked" in out.reason
+    assert "blocked" in out.reason and "trying another" not in out.reason
+    assert out.attempts == retries + 1 and cell.methods().count("capture") == retries + 1
+
+
+def _blocked_once(state: State, first: Motion):
+    """A move_j rule for ``state``: ``first`` the first time, then the move done."""
+    calls = iter([first])
+
+    def make_motion(q):
+        try:
+            return next(calls)
+        except StopIteration:
+            return Motion(True, "", 1.0, np.asarray(q, dtype=float).copy())
+    return make_motion
+
+
+def test_a_blocked_grasp_backs_out_reobserves_and_asks_to_avoid_it() -> None:
+    cell, m = make(source=PredictorSource("cnn"))
+    short = GRASP_Q + np.array([0, 0, 0.2, 0, 0, 0])
+    cell.on(State.GRASP, "move_j",
+            make=_blocked_once(State.GRASP, Motion(False, "blocked 0.2 rad short (contact?)", 0.4, short)))
+    out = m.run()
+    assert out.completed and out.attempts == 2 and out.first_hold is True
+    states = [s.state for s in out.steps]
+    i = states.index("regrasp")
+    assert states[i - 1] == "grasp" and out.steps[i - 1].trigger == "retry"
+    assert "trying another grasp" in out.steps[i - 1].reason
+    assert states[i + 1:i + 4] == ["observe", "capture", "predict"]
+    regrasp = [c for c in cell.issued if c.state is State.REGRASP]
+    assert [c.method for c in regrasp] == ["move_j"]  # back to the pre-grasp, the way it came
+    approach = [c for c in cell.issued if c.state is State.APPROACH and c.method == "move_j"]
+    np.testing.assert_array_equal(regrasp[0].args[0], approach[0].args[0])
+    # the first prediction avoids nothing, the second the blocked grasp's TCP pose
+    assert len(cell.avoided) == 2 and cell.avoided[0] == ()
+    (T_avoid,) = cell.avoided[1]
+    np.testing.assert_allclose(T_avoid[:3, 3], tcp_of(GRASP_Q, T_FLANGE_TCP)[:3, 3], atol=1e-9)
+
+
+def test_a_blocked_pre_grasp_is_retried_from_the_observe_pose() -> None:
+    cell, m = make(source=PredictorSource("cnn"))
+    cell.grip_by_opening = True  # an inside grasp: it went in with its jaws closed
+    cell.on(State.APPROACH, "move_j",
+            make=_blocked_once(State.APPROACH, Motion(False, "blocked (contact?)", 0.4, np.zeros(6))))
+    out = m.run()
+    assert out.completed and out.attempts == 2
+    # nothing to back out of: open the jaws for the next grasp, then the observe move
+    assert [c.method for c in cell.issued if c.state is State.REGRASP] == ["gripper_open"]
+    assert len(cell.avoided[1]) == 1
+
+
+def test_a_blocked_retry_and_a_hold_retry_are_counted_apart() -> None:
+    cell, m = make()
+    short = GRASP_Q + np.array([0, 0, 0.2, 0, 0, 0])
+    cell.on(State.GRASP, "move_j",
+            make=_blocked_once(State.GRASP, Motion(False, "blocked (contact?)", 0.4, short)))
+    reads = iter([GripperReading(False, 0.97), GripperReading(True, 0.6)])
+    cell.on(State.VERIFY_HOLD, "gripper_state", make=lambda: next(reads))
+    out = m.run()
+    assert out.completed and out.attempts == 3 and out.first_hold is False
+    assert [s.state for s in out.steps].count("regrasp") == 2
+
+
+@pytest.mark.parametrize("bad", [-1, 6, 1.5, True])
+def test_blocked_retries_must_be_a_small_integer(bad) -> None:
+    with pytest.raises(ValueError, match="blocked_retries"):
+        MachineOptions(blocked_retries=bad)
 
 
 def test_grasp_stopped_by_contact_close_to_the_target_goes_on() -> None:
@@ -895,3 +967,20 @@ def test_look_again_comes_from_the_cell_config() -> None:
     assert orchestrator_options(cfg, look_again=[]).machine().look_again == ()
     with pytest.raises(ValueError, match="look_again"):
         orchestrator_options(cfg, look_again=[90.0])
+
+
+def test_a_back_off_blocked_after_a_failed_hold_rises_straight_up_instead() -> None:
+    cell, m = make()
+    reads = iter([GripperReading(False, 1.0), GripperReading(True, 0.6)])
+    cell.on(State.VERIFY_HOLD, "gripper_state", make=lambda: next(reads))
+    moves = iter([Motion(True, "", 0.5, GRASP_Q.copy()),  # set down at the grasp pose
+                  Motion(False, "blocked 0.02 rad short (contact?)", 0.5, GRASP_Q + 0.01)])
+    cell.on(State.REGRASP, "move_l", make=lambda T: next(moves, Motion(True, "", 0.5, GRASP_Q)))
+    out = m.run()
+    assert out.completed and out.attempts == 2
+    lifts = [c for c in cell.issued if c.state is State.REGRASP and c.method == "move_l"]
+    assert len(lifts) == 3
+    T_up = lifts[2].args[0]
+    T_at = tcp_of(GRASP_Q + 0.01, T_FLANGE_TCP)
+    np.testing.assert_allclose(T_up[:3, 3], T_at[:3, 3] + [0, 0, MachineOptions().retreat], atol=1e-9)
+    np.testing.assert_allclose(T_up[:3, :3], T_at[:3, :3], atol=1e-12)

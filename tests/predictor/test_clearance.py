@@ -205,3 +205,86 @@ def test_hand_shapes_are_in_the_flange_frame_of_each_hand():
     gap = tcp2  # between the open jaws: the object's place
     mask = hands.points_in_shapes(np.array([pad, gap]), hands.open_hand_shapes("two_finger"))
     np.testing.assert_array_equal(mask, [True, False])
+
+
+def _rot_angle(A: np.ndarray, B: np.ndarray) -> float:
+    """The angle of the rotation from A's axes to B's, rad (independent of near_avoided)."""
+    from scipy.spatial.transform import Rotation
+
+    return float(Rotation.from_matrix(A[:3, :3].T @ B[:3, :3]).magnitude())
+
+
+def test_near_avoided_is_within_the_distance_and_the_rotation_angle():
+    from eyegrasp.transforms import rot_z
+    from services.predictor.clearance import near_avoided
+
+    cfg = ClearanceConfig()
+    A = kinematics.fk(five_side_grasp(), T5)
+    assert near_avoided(A, A[None], cfg) and not near_avoided(A, None, cfg)
+    for deg, expect in ((20.0, True), (24.0, True), (26.0, False), (40.0, False)):
+        T = A.copy()
+        T[:3, :3] = rot_z(math.radians(deg)) @ A[:3, :3]  # turned about the vertical
+        assert _rot_angle(A, T) == pytest.approx(math.radians(deg), abs=1e-9)
+        assert near_avoided(T, A[None], cfg) is expect, deg
+    for d, expect in ((0.029, True), (0.031, False)):
+        T = A.copy()
+        T[:3, 3] += d * np.array([0.6, 0.0, 0.8])
+        assert near_avoided(T, np.stack([np.eye(4), A]), cfg) is expect, d
+
+
+def test_check_avoid_refuses_what_is_not_a_few_rigid_poses():
+    from eyegrasp.errors import InvalidArgument
+    from services.predictor.clearance import check_avoid
+
+    A = kinematics.fk(five_side_grasp(), T5)
+    check_avoid(A[None])
+    bad_nan, bad_scale = A.copy(), A.copy()
+    bad_nan[0, 3] = np.nan
+    bad_scale[:3, :3] *= 2.0
+    for bad in (bad_nan[None], bad_scale[None], A[:3], np.stack([A] * 9)):
+        with pytest.raises(InvalidArgument):
+            check_avoid(bad)
+
+
+def test_a_grasp_that_was_blocked_is_turned_away_from_even_without_neighbours():
+    """The grasp named in ``avoid`` ranks after every other: with no neighbour points
+    the smallest turn not near it is taken (+-20 deg are within 25 deg of it, +40 deg is
+    not); a grasp not near any avoided one is left as it came."""
+    q = five_side_grasp()
+    T = kinematics.fk(q, T5)
+    cloud = bottle_cloud()
+    res = clear_grasp(q, None, cloud, "five_finger", T5, avoid=T[None])
+    assert res.turn == pytest.approx(0.7) and "away from the blocked grasp" in res.note
+    T2 = kinematics.fk(res.joints, T5)
+    assert _rot_angle(T, T2) == pytest.approx(0.7, abs=1e-6)
+    np.testing.assert_allclose(T2[:3, 3], T[:3, 3], atol=1e-6)  # turned about the TCP's vertical
+    # an avoided pose 10 cm away changes nothing
+    far = T.copy()
+    far[:3, 3] += [0.1, 0.0, 0.0]
+    same = clear_grasp(q, None, cloud, "five_finger", T5, avoid=far[None])
+    assert np.array_equal(same.joints, q) and same.turn == 0.0
+    # no turn valid: the grasp as it came, said so
+    none = clear_grasp(q, None, cloud, "five_finger", T5, avoid=T[None], accept=lambda qx: False)
+    assert np.array_equal(none.joints, q) and "blocked before" in none.note
+
+
+def test_the_predictor_turns_the_shipped_bottle_grasp_away_from_where_it_was_blocked():
+    """A request that names the network's own grasp in ``avoid`` gets a turned grasp
+    (>= 25 deg away from it, refined onto the axis, validated); bad ``avoid`` is refused."""
+    from eyegrasp.errors import InvalidArgument
+    from services.predictor.clearance import near_avoided
+    from services.predictor.core import Request
+
+    on = Predictor.from_registry(REGISTRY)
+    cloud = bottle_cloud(arc=(-0.9 - math.pi / 2, -0.9 + math.pi / 2))
+    plain = on.predict(cloud, "bottle", "five_finger", "cnn")
+    away = on.predict_batch([Request(cloud, "bottle", "five_finger", "cnn", avoid=plain.tcp[None])])[0]
+    assert "away from the blocked grasp" in away.refinement, away.refinement
+    assert away.validation.ok, away.validation.reasons
+    assert not near_avoided(away.tcp, plain.tcp[None])
+    assert _rot_angle(plain.tcp, away.tcp) > ClearanceConfig().avoid_angle
+    a = away.tcp[:2, 2] / np.linalg.norm(away.tcp[:2, 2])
+    axis = away.tcp[:2, 3] + a * (0.03 + 0.003 - SIDE_STANDOFF["five_finger"])
+    assert np.linalg.norm(axis - BOTTLE_XY) < 0.002  # still on this bottle's axis
+    with pytest.raises(InvalidArgument, match="avoid"):
+        on.predict_batch([Request(cloud, "bottle", "five_finger", "cnn", avoid=plain.tcp[None, :3])])

@@ -197,6 +197,17 @@ def _with_obstacles(req: predictor_pb2.PredictRequest, *clouds: common_pb2.Point
     return req
 
 
+def _pose(x: float, w: float = 1.0) -> common_pb2.Pose:
+    return common_pb2.Pose(position=common_pb2.Vector3(x=x, y=0.0, z=0.1),
+                           orientation=common_pb2.Quaternion(w=w))
+
+
+def _with_avoid(req: predictor_pb2.PredictRequest, *poses: common_pb2.Pose
+                ) -> predictor_pb2.PredictRequest:
+    req.avoid.extend(poses)
+    return req
+
+
 @pytest.mark.parametrize(
     ("make", "code", "match"),
     [
@@ -258,6 +269,21 @@ def _with_obstacles(req: predictor_pb2.PredictRequest, *clouds: common_pb2.Point
             lambda c: _with_obstacles(_req(c), cloud_to_proto(c, "camera")),
             grpc.StatusCode.INVALID_ARGUMENT,
             "obstacles[0] must be in the base frame",
+        ),
+        (
+            lambda c: _with_avoid(_req(c), _pose(np.nan)),
+            grpc.StatusCode.INVALID_ARGUMENT,
+            "avoid[0]: pose contains NaN",
+        ),
+        (
+            lambda c: _with_avoid(_req(c), _pose(0.0, w=0.5)),
+            grpc.StatusCode.INVALID_ARGUMENT,
+            "avoid[0]: pose orientation must be a unit quaternion",
+        ),
+        (
+            lambda c: _with_avoid(_req(c), *[_pose(0.0)] * 9),
+            grpc.StatusCode.INVALID_ARGUMENT,
+            "avoid has 9 poses, at most 8",
         ),
         (
             lambda c: _with_obstacles(_req(c), *[cloud_to_proto(np.zeros((60_000, 3), np.float32), "base")] * 2),
