@@ -35,7 +35,13 @@ class PerceptionOptions:
     sampler: str = "random"            # random | farthest
     min_points: int = 200              # fewer points after crop + outlier removal: refused
     margin_px: int = 8                 # box grown by this many pixels on each side
-    use_mask: bool = False             # also restrict to the detector's mask, if it has one
+    # Also restrict to the detector's mask when it has one (the ground-truth detector's
+    # segmentation, the geometric detector's region; the learned detector gives boxes
+    # only, so its clouds are the same either way). Without the mask the box of a half
+    # hidden object holds its occluder's surface too, and stage 5b keeps the largest
+    # surface: in 7 of the 300 two-finger oracle clutter scenes that was the top of the
+    # neighbour in front, and the grasp was refused as not on the object (docs/perception.md).
+    use_mask: bool = True
     isolate: bool = True               # keep the object's own surface (pipeline stage 5b)
     isolate_link: float = 0.01         # m: pixel neighbours closer than this are one surface
     depth_min: float = 0.05            # m

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -275,3 +277,30 @@ def test_invalid_depth_pixels_are_skipped_not_fatal() -> None:
     dist = np.linalg.norm(res.xyz - np.array(ball.centre), axis=1)
     assert np.abs(dist - ball.radius).max() < 2e-6
     assert res.stage_counts["chop"] < len(vv)   # the bad pixels were not used
+
+
+def test_the_mask_keeps_a_half_hidden_object_and_drops_its_occluder() -> None:
+    """A ball mostly hidden behind a taller cylinder: the ball's box holds more of the
+    cylinder's surface than of the ball, so the box alone (stage 5b: the largest surface)
+    gives the cylinder's points; restricted to the ball's mask (``use_mask``, the
+    service's default) every point is on the ball."""
+    from services.perception.synthetic import Cylinder
+
+    ball = Sphere((0.5, 0.05, 0.04), 0.04)
+    post = Cylinder((0.40, 0.05), 0.035, 0.0, 0.15)  # between the camera and the ball
+    frame = render([ball, post], look_at(np.array([0.2, 0.0, 0.40]), np.array(ball.centre)),
+                   d435_intrinsics()).validate()
+    mask = frame.segmentation == 1
+    box = _box_of(frame, 1)
+    u0, v0, u1, v1 = (int(b) for b in box)
+    in_box = frame.segmentation[v0:v1, u0:u1]
+    assert (in_box == 2).sum() > (in_box == 1).sum() > 200  # more occluder than ball in the box
+    params = pl.CloudParams(num_points=3000, margin_px=8,
+                            chop=pl.ChopBox((0.0, -0.5, 0.003), (1.0, 0.5, 0.5)))
+    on_ball = lambda xyz: np.abs(np.linalg.norm(xyz - np.array(ball.centre), axis=1) - ball.radius) < 1e-4  # noqa: E731
+    boxed = pl.object_cloud(frame, box, params, rng=0, mask=mask)
+    assert on_ball(boxed.xyz).mean() < 0.5  # the occluder's top taken for the object
+    masked = pl.object_cloud(frame, box, dataclasses.replace(params, use_mask=True), rng=0, mask=mask)
+    assert on_ball(masked.xyz).all()
+    from services.perception.options import PerceptionOptions
+    assert PerceptionOptions().use_mask is True
