@@ -17,7 +17,10 @@ cancels them when it passes. Outcomes of a state are triggers:
                object back, release it, back off. From GRASP (the hand stopped short
                of the grasp pose: it met the object or a neighbour) and APPROACH (it
                stopped short of the pre-grasp): back out the way it came; the next
-               prediction is asked to avoid the blocked grasp (``avoid``).
+               prediction is asked to avoid the blocked grasp (``avoid``). From
+               VALIDATE (the grasp refused for its cloud: by the source's own
+               validation, or as not on the object): nothing to undo; the capture
+               looks from the look-again poses first.
 
 What the pipeline is given: the camera pose (the observe pose and the hand-eye
 calibration inside perception) and the class to pick (or "any"). On the network and
@@ -119,6 +122,7 @@ TRANSITIONS: Mapping[tuple[State, Trigger], State] = MappingProxyType({
     (S.VERIFY_HOLD, T.RETRY): S.REGRASP,
     (S.GRASP, T.RETRY): S.REGRASP,
     (S.APPROACH, T.RETRY): S.REGRASP,
+    (S.VALIDATE, T.RETRY): S.REGRASP,
     (S.REGRASP, T.OK): S.OBSERVE,
     **{(s, T.FAIL): S.FAILED for s in _ACTIVE},
     **{(s, T.ERROR): S.FAULT for s in _ACTIVE},
@@ -194,6 +198,12 @@ class MachineOptions:
     # services/predictor/clearance.py). 0: the pick fails there (the grasp) or faults
     # (the pre-grasp), as before.
     blocked_retries: int = 1
+    # A grasp refused before the arm moves, by the grasp source's own validation (e.g. the
+    # cloud of two touching objects outside the model's training envelope) or as not on
+    # the object (its grasp point outside the cloud's bounds + grasp_margin): capture
+    # again, from the look-again poses first, and predict again this many times (needs
+    # look_again; 0 = the pick fails there, as before).
+    refused_retries: int = 1
     # Refuse a grasp whose grasp centre (the TCP) lies further outside the object's
     # cloud bounds than this, m (None: the hand's margin, grasping.grasp_margin)
     grasp_margin: float | None = None
@@ -220,7 +230,7 @@ class MachineOptions:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if not 0.0 <= self.close_force <= 1.0:
             raise ValueError(f"close_force must be in [0, 1], got {self.close_force}")
-        for name in ("hold_retries", "blocked_retries"):
+        for name in ("hold_retries", "blocked_retries", "refused_retries"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 5):
                 raise ValueError(f"{name} must be an integer in 0..5, got {v}")
@@ -303,6 +313,8 @@ class Machine:
         self.attempts = 0
         self._hold_failures = 0  # failed hold checks so far
         self._blocked = 0  # grasps / pre-grasps blocked short of their target so far
+        self._refused = 0  # grasps refused before the arm moved, retried so far
+        self._look_first = False  # the next capture starts from the look-again poses
         self._retry_from: State | None = None  # the state whose Retry led to REGRASP
         #: TCP poses (4x4, base) of the grasps blocked so far: the next prediction avoids them
         self.avoid: list[np.ndarray] = []
@@ -500,11 +512,20 @@ class Machine:
         from each ``look_again`` pose (the camera turned about the point it looks at)."""
         self.attempts += 1
         views = self._look_again_poses()
+        # from where the arm is (the observe pose), then each look-again pose; after a
+        # grasp refused for its cloud, the look-again poses first and the observe pose last
+        order: list[int | None] = [None, *range(len(views))]
+        if self._look_first and views:
+            order = [*range(len(views)), -1]
+        self._look_first = False
         err: CallError | None = None
-        for i in range(len(views) + 1):
-            if i:
-                m: Motion = yield self.cell.move_j(views[i - 1], timeout=self.remaining())
-                self._motion(m, f"look-again pose {i} ({self.options.look_again[i - 1]:+g} deg)")
+        for k in order:
+            if k == -1:
+                m: Motion = yield self.cell.move_j(self.poses.observe, timeout=self.remaining())
+                self._motion(m, "observe pose")
+            elif k is not None:
+                m = yield self.cell.move_j(views[k], timeout=self.remaining())
+                self._motion(m, f"look-again pose {k + 1} ({self.options.look_again[k]:+g} deg)")
             err = yield from self._capture_once()
             if err is None:
                 return
@@ -600,7 +621,7 @@ class Machine:
         p = self.proposal
         assert p is not None
         if not p.ok:
-            raise Fail(f"{p.source} rejected its grasp: {'; '.join(p.reasons) or 'invalid'}")
+            self._retry_refused(f"{p.source} rejected its grasp: {'; '.join(p.reasons) or 'invalid'}")
         given = (p.place_above, p.place) if p.place_above is not None and p.place is not None \
             else None
         targets, why = plan_targets(
@@ -616,8 +637,18 @@ class Machine:
             why = grasp_point_check(targets.T_grasp, self.cloud.xyz, self.hand,
                                     self.options.grasp_margin)
             if why:
-                raise Fail(f"grasp from {p.source} is not on the object: {why}")
+                self._retry_refused(f"grasp from {p.source} is not on the object: {why}")
         self.targets = targets
+
+    def _retry_refused(self, msg: str) -> None:
+        """A grasp refused before the arm moved: with a ``refused_retries`` left (and
+        look-again poses to look from), retry with a capture from those poses first
+        (-> REGRASP -> OBSERVE); else the pick fails."""
+        if self._refused < self.options.refused_retries and self._look_again_poses():
+            self._refused += 1
+            self._look_first = True
+            raise Retry(f"{msg}; looking from the other camera poses (attempt {self.attempts + 1})")
+        raise Fail(msg)
 
     def _approach(self) -> Generator[Call[Any], Any, None]:
         assert self.targets is not None
@@ -743,7 +774,11 @@ class Machine:
         back off along the approach. After a grasp blocked short of the grasp pose: back
         to the pre-grasp, the way it came (MoveJ, the reverse of the move in); after a
         blocked pre-grasp nothing here (the move to the observe pose that follows is the
-        reverse of the one out). The machine then observes again."""
+        reverse of the one out), nor after a grasp refused before the arm moved. The
+        machine then observes again."""
+        if self._retry_from is State.VALIDATE:
+            self.proposal, self.targets, self.holding, self.cloud = None, None, None, None
+            return
         assert self.targets is not None
         if self._retry_from is State.GRASP:
             m: Motion = yield self.cell.move_j(self.targets.pregrasp, timeout=self.remaining())

@@ -56,6 +56,9 @@ class OrchestratorOptions:
     # the hand stopped short of the grasp pose or the pre-grasp (blocked by contact): back
     # out, re-observe and try again this many times, the blocked grasp avoided (0 = off)
     blocked_retries: int = 1
+    # a grasp refused before the arm moves (the source's validation, or not on the object's
+    # cloud): capture again from the look-again poses first this many times (0 = off)
+    refused_retries: int = 1
     # picking "any": the classes looked for first (MachineOptions.pick_order); [] = the
     # detector's best detection
     pick_order: list[str] = field(default_factory=list)
@@ -114,6 +117,7 @@ class OrchestratorOptions:
                               retreat=self.retreat, close_force=self.close_force,
                               hold_retries=self.hold_retries,
                               blocked_retries=self.blocked_retries,
+                              refused_retries=self.refused_retries,
                               pick_order=tuple(self.pick_order),
                               look_again=tuple(float(a) for a in self.look_again))
 

@@ -68,8 +68,9 @@ def test_table_is_the_documented_sequence() -> None:
     assert TRANSITIONS[(State.VERIFY_HOLD, Trigger.RETRY)] is State.REGRASP
     assert TRANSITIONS[(State.GRASP, Trigger.RETRY)] is State.REGRASP
     assert TRANSITIONS[(State.APPROACH, Trigger.RETRY)] is State.REGRASP
+    assert TRANSITIONS[(State.VALIDATE, Trigger.RETRY)] is State.REGRASP
     assert TRANSITIONS[(State.REGRASP, Trigger.OK)] is State.OBSERVE
-    assert len(TRANSITIONS) == 4 * len(ACTIVE) + 3
+    assert len(TRANSITIONS) == 4 * len(ACTIVE) + 4
     assert set(DEFAULT_TIMEOUTS) == set(ACTIVE)
 
 
@@ -286,13 +287,43 @@ def test_nothing_detected_fails_the_trial_without_fault() -> None:
     assert "stop_arm" not in cell.methods() and out.arm_stopped is None
 
 
-def test_rejected_prediction_fails_in_validate() -> None:
-    cell, m = make(source=PredictorSource("cnn"))
+@pytest.mark.parametrize("options,attempts", [
+    (MachineOptions(), 2),  # one retry, from the look-again poses first
+    (MachineOptions(refused_retries=0), 1),
+    (MachineOptions(look_again=()), 1),  # nowhere else to look from: no retry
+])
+def test_rejected_prediction_fails_in_validate(options: MachineOptions, attempts: int) -> None:
+    cell, m = make(source=PredictorSource("cnn"), options=options)
     cell.grasp_ok = False
     out = m.run()
     assert out.final is State.FAILED and out.failed_state is State.VALIDATE
-    assert "fk_tcp_error" in out.reason
-    assert cell.methods()[-1] == "predict"  # nothing moved after the prediction
+    assert "fk_tcp_error" in out.reason and "looking from" not in out.reason
+    assert out.attempts == attempts and cell.methods().count("predict") == attempts
+    assert cell.methods()[-1] == "predict"  # nothing moved after the last prediction
+    assert not any(i.state is State.APPROACH for i in cell.issued)
+
+
+def test_a_refused_grasp_is_retried_with_a_capture_from_the_look_again_poses_first() -> None:
+    opts = MachineOptions()
+    first, _second = _look_poses(opts)
+    cell, m = make(source=PredictorSource("cnn"), options=opts)
+    oks = iter([False, True])
+
+    def proposal():
+        cell.grasp_ok = next(oks)
+        return cell._proposal()
+    cell.on(None, "predict", make=lambda *a: proposal())
+    out = m.run()
+    assert out.completed and out.attempts == 2, out.reason
+    states = [s.state for s in out.steps]
+    i = states.index("regrasp")
+    assert states[i - 1] == "validate" and out.steps[i - 1].trigger == "retry"
+    assert "looking from the other camera poses" in out.steps[i - 1].reason
+    assert not [c for c in cell.issued if c.state is State.REGRASP]  # nothing to undo
+    # the second capture: the first look-again pose, and it saw the object from there
+    second = [c for c in cell.issued if c.state is State.CAPTURE][1:]
+    assert [c.method for c in second] == ["move_j", "capture"]
+    np.testing.assert_allclose(second[0].args[0], first)
 
 
 @pytest.mark.parametrize("q,match", [
@@ -387,10 +418,11 @@ def test_a_blocked_retry_and_a_hold_retry_are_counted_apart() -> None:
     assert [s.state for s in out.steps].count("regrasp") == 2
 
 
+@pytest.mark.parametrize("name", ["blocked_retries", "refused_retries"])
 @pytest.mark.parametrize("bad", [-1, 6, 1.5, True])
-def test_blocked_retries_must_be_a_small_integer(bad) -> None:
-    with pytest.raises(ValueError, match="blocked_retries"):
-        MachineOptions(blocked_retries=bad)
+def test_retry_counts_must_be_small_integers(name: str, bad) -> None:
+    with pytest.raises(ValueError, match=name):
+        MachineOptions(**{name: bad})
 
 
 def test_grasp_stopped_by_contact_close_to_the_target_goes_on() -> None:
