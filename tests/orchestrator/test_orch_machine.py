@@ -1016,3 +1016,17 @@ def test_a_back_off_blocked_after_a_failed_hold_rises_straight_up_instead() -> N
     T_at = tcp_of(GRASP_Q + 0.01, T_FLANGE_TCP)
     np.testing.assert_allclose(T_up[:3, 3], T_at[:3, 3] + [0, 0, MachineOptions().retreat], atol=1e-9)
     np.testing.assert_allclose(T_up[:3, :3], T_at[:3, :3], atol=1e-12)
+
+
+def test_a_retry_whose_back_out_the_arm_refuses_is_a_fault() -> None:
+    """A protective stop: the grasp motion stops short, and the arm service refuses the
+    back-out move until the stop is cleared (FAILED_PRECONDITION): FAULT, arm stopped."""
+    cell, m = make(source=PredictorSource("cnn"))
+    short = GRASP_Q + np.array([0, 0, 0.2, 0, 0, 0])
+    cell.on(State.GRASP, "move_j", value=Motion(False, "protective stop", 0.4, short))
+    cell.on(State.REGRASP, "move_j", error=CallError(
+        "arm.MoveJ", "FAILED_PRECONDITION", "MoveJ refused: the arm is in a protective stop"))
+    out = m.run()
+    assert out.final is State.FAULT and out.failed_state is State.REGRASP
+    assert "protective stop" in out.reason and out.arm_stopped is True
+    assert cell.methods().count("capture") == 1  # no second attempt
