@@ -126,6 +126,13 @@ class FiveFingerSpec:
     # 18/20 placed (1009, 1011 tilted), 4 mm 18/20, 8 mm 19/20, 12 mm 20/20, 16 mm 19/20.
     rim_knuckle_clearance: float = 0.014  # m
     rim_inset: float = 0.012  # m
+    # The side-wrap of a bottle is not planned (services/sim/oracle.py) or turned to
+    # (services/predictor/clearance.py) with its approach further clockwise, seen from
+    # above, of the radial from the robot's base than this, rad: the soft hand holds a
+    # bottle approached so 8-20 deg tilted after the lift and it topples when released.
+    # The oracle forced to one approach on 20 held-out bottles (scripts/side_wrap_turns.py,
+    # docs/predictor.md): -80 deg 10/18 placed, -60 deg 10/20, -40 deg 20/20.
+    side_min_offset: float = -0.75
 
     @property
     def tcp_position(self) -> tuple[float, float, float]:

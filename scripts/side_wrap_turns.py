@@ -33,6 +33,7 @@ def main(argv: list[str] | None = None) -> int:
 
     w = World()
     real = oracle._side_approaches
+    oracle.SIDE_MIN_OFFSET = -math.inf  # measure every turn, the limit's own too
     print("| turn (deg) | placed | planned | tilt in the hand after the lift (median, deg) |")
     print("|---:|---:|---:|---:|")
     try:

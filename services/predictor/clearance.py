@@ -69,8 +69,9 @@ class ClearanceConfig:
     #: released. The oracle's side-wrap forced to one approach on 20 held-out bottles
     #: (seeds 0-19, instances 1001-1020): -80 deg 10/18 placed, -60 deg
     #: 10/20, -40 deg 20/20, -20 deg 20/20, 0 deg 19/20, +20 deg 18/18, +40 deg 20/20,
-    #: +60 deg 20/20, +80 deg 15/16 (docs/predictor.md).
-    five_side_min_offset: float = -0.75
+    #: +60 deg 20/20, +80 deg 15/16 (docs/predictor.md). The oracle plans within the
+    #: same limit (``eyegrasp.hands.FIVE_FINGER.side_min_offset``).
+    five_side_min_offset: float = hands.FIVE_FINGER.side_min_offset
     #: a grasp whose TCP is within ``avoid_distance`` (m) of a blocked grasp's and whose
     #: orientation is within ``avoid_angle`` (rad) of it is that grasp again: the
     #: smallest turn tried (20 deg) is not taken, the next (40 deg) is

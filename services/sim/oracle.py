@@ -14,7 +14,10 @@ two-finger (XEG-32, jaws close along TCP y, approach along TCP z)
 five-finger (qbSoftHand-like, palm normal = TCP z, fingers along TCP x)
   ball/sock/doll  palm down over the object, fingers pointing away from the robot
   bottle          side power grasp at mid-body, fingers wrapping horizontally, approach
-                  radial from the base, else turned up to +-60 deg about the bottle axis
+                  radial from the base, else turned up to +-60 deg about the bottle axis,
+                  never more than 43 deg clockwise seen from above
+                  (``FiveFingerSpec.side_min_offset``: further round the held bottle
+                  tilts and topples at the place)
   bowl            rim grasp: palm down across the far rim, fingers curled round the
                   outer wall, thumb inside the bowl
 
@@ -124,6 +127,10 @@ def _T(R: np.ndarray, p: np.ndarray) -> np.ndarray:
 #: at two other heights (0.7 and 1.35 x the first tier's), each turned up to +-80 deg
 #: about the object's axis; five-finger top-down grasps at more yaws. A scene the first tier plans is planned as before.
 FALLBACK_TURNS = (0.0, 0.35, -0.35, 0.7, -0.7, 1.05, -1.05, 1.4, -1.4)
+#: five-finger side-wraps with the approach turned further clockwise than this from the
+#: radial are not planned (``FiveFingerSpec.side_min_offset``; scripts/side_wrap_turns.py
+#: sets it to -inf to measure them)
+SIDE_MIN_OFFSET = hands.FIVE_FINGER.side_min_offset
 FALLBACK_SIDE_HEIGHTS = (0.7, 1.35)   # x the first tier's grasp height
 FALLBACK_TOP_YAWS = (0.8, -0.8, 1.2, -1.2, 1.57, -1.57, math.pi)
 
@@ -212,6 +219,10 @@ def _candidates(world, name: str, hand: str, tier: int = 0
         # at mid-body, as the two-finger side grasp, fingers wrapping either way round
         for centre, approach in _side_approaches(T_base_object, radial,
                                                  table + 0.5 * min(m.height, 0.16), tier):
+            turn = math.atan2(radial[0] * approach[1] - radial[1] * approach[0],
+                              float(radial @ approach))
+            if turn < SIDE_MIN_OFFSET - 1e-9:
+                continue  # FiveFingerSpec.side_min_offset: the bottle topples at the place
             # palm face 3 mm off the bottle surface
             p = centre - approach * (r + 0.003 - palm_to_tcp)
             for side in (1.0, -1.0):

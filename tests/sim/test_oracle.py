@@ -138,3 +138,26 @@ def test_in_clutter_a_grasp_clear_of_the_neighbours_wins_over_a_cheaper_blocked_
     assert not (real(world, cheap.pregrasp_q, cheap.grasp_q, 8, 1.0, neighbours_of="target")
                 and real(world, cheap.grasp_q, cheap.lift_q, 8, 1.0, neighbours_of="target"))
     assert not np.allclose(cheap.T_grasp, p.T_grasp)
+
+
+@pytest.mark.parametrize("tier", [0, 1])
+def test_five_finger_side_wraps_stay_within_the_clockwise_limit(world, tier):
+    """No five-finger side-wrap of a bottle is planned with its approach more than
+    ``FiveFingerSpec.side_min_offset`` (-43 deg) clockwise of the radial (seen from
+    above); the counter-clockwise turns and the radial one all are. The two-finger side
+    grasps keep every turn."""
+    from eyegrasp import hands
+    from services.sim import oracle
+
+    world.reset(seed=3, object="bottle", hand="five_finger")
+    _, cands, _, _ = oracle._candidates(world, "target", "five_finger", tier)
+    b = world._obj_body["target"]
+    centre = world.data.xpos[b]
+    radial = np.array([centre[0], centre[1], 0.0]) / np.linalg.norm(centre[:2])
+    offsets = sorted({round(float(np.degrees(np.arctan2(radial[0] * a[1] - radial[1] * a[0], radial @ a))), 3)
+                      for _T, a in cands})
+    limit = np.degrees(hands.FIVE_FINGER.side_min_offset)
+    assert min(offsets) >= limit - 1e-6 and 0.0 in offsets
+    expect = {0.0, 20.05, -20.05, 40.11, -40.11, 60.16}
+    expect |= {80.21} if tier else set()
+    assert {round(o, 2) for o in offsets} == expect, offsets
