@@ -136,6 +136,14 @@ def transform_points(T_a_b: ArrayLike, pts_b: ArrayLike) -> NDArray[np.floating]
     return out
 
 
+def angle_xy(u: ArrayLike, v: ArrayLike) -> float:
+    """Signed angle (rad, in (-pi, pi], counter-clockwise seen from +z) from the xy part
+    of ``u`` to the xy part of ``v``."""
+    a = np.asarray(u, dtype=float)
+    b = np.asarray(v, dtype=float)
+    return math.atan2(float(a[0] * b[1] - a[1] * b[0]), float(a[0] * b[0] + a[1] * b[1]))
+
+
 def angle_between(R_a: ArrayLike, R_b: ArrayLike) -> float:
     """Geodesic angle (rad) between two rotation matrices."""
     Rd = np.asarray(R_a, dtype=float).T @ np.asarray(R_b, dtype=float)

@@ -19,7 +19,7 @@ see, e.g. the far side of a neighbour the camera cannot see, or the target itsel
 ranks after every grasp that is not, whatever its points (:func:`near_avoided`). A turn is taken only when it
 passes ``accept`` (the predictor's validation) and its pre-grasp and lift are reachable
 and pass the arm's checks (:func:`path_safe`), and a five-finger side grasp only up to
-45 deg clockwise of the radial approach (:attr:`ClearanceConfig.five_side_min_offset`:
+43 deg clockwise of the radial approach (:attr:`ClearanceConfig.five_side_min_offset`:
 further round the soft hand holds a bottle tilted and it topples at the place). A grasp already clear is not touched, so
 a scene without neighbours gets exactly the network's grasp.
 
@@ -44,7 +44,7 @@ import numpy as np
 
 from eyegrasp import hands, kinematics, safety
 from eyegrasp.errors import InvalidArgument
-from eyegrasp.transforms import rot_z
+from eyegrasp.transforms import angle_between, angle_xy, rot_z
 
 __all__ = ["ClearanceConfig", "ClearanceResult", "approach_offset", "approach_poses", "check_avoid",
            "clear_grasp", "hand_hits", "near_avoided", "neighbour_points", "path_safe"]
@@ -110,8 +110,7 @@ def near_avoided(T: np.ndarray, avoid: np.ndarray | None,
     for A in np.asarray(avoid, dtype=np.float64).reshape(-1, 4, 4):
         if np.linalg.norm(T[:3, 3] - A[:3, 3]) > cfg.avoid_distance:
             continue
-        c = (np.trace(A[:3, :3].T @ T[:3, :3]) - 1.0) / 2.0
-        if float(np.arccos(np.clip(c, -1.0, 1.0))) <= cfg.avoid_angle:
+        if angle_between(A[:3, :3], T[:3, :3]) <= cfg.avoid_angle:
             return True
     return False
 
@@ -198,8 +197,7 @@ def path_safe(q: np.ndarray, hand: str, T_flange_tcp: np.ndarray,
 def approach_offset(T_tcp: np.ndarray) -> float:
     """The signed angle (rad, counter-clockwise seen from above) from the radial through
     the TCP (from the robot's base outwards) to the grasp's horizontal approach."""
-    a, r = T_tcp[:2, 2], T_tcp[:2, 3]
-    return float(np.arctan2(r[0] * a[1] - r[1] * a[0], r @ a))
+    return angle_xy(T_tcp[:2, 3], T_tcp[:2, 2])
 
 
 def _turned(T: np.ndarray, pivot_xy: np.ndarray, angle: float) -> np.ndarray:

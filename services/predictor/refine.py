@@ -51,7 +51,7 @@ import numpy as np
 
 from eyegrasp import kinematics
 from eyegrasp.errors import InvalidArgument
-from eyegrasp.transforms import rot_z
+from eyegrasp.transforms import angle_xy, rot_z
 
 
 @dataclass(frozen=True)
@@ -343,7 +343,7 @@ def refine_jaw_axis(q: np.ndarray, cloud: np.ndarray, T_flange_tcp: np.ndarray,
     long_xy = V[:, 1]
     x_xy = T[:2, 0]
     # the turn taking the pads' axis (TCP x, projected) onto +-long, in (-90, 90] deg
-    turn = math.atan2(x_xy[0] * long_xy[1] - x_xy[1] * long_xy[0], float(x_xy @ long_xy))
+    turn = angle_xy(x_xy, long_xy)
     if turn > math.pi / 2:
         turn -= math.pi
     elif turn <= -math.pi / 2:

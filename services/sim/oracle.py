@@ -50,6 +50,7 @@ import numpy as np
 from eyegrasp import hands
 from eyegrasp import kinematics as kin
 from eyegrasp.errors import FailedPrecondition, InvalidArgument
+from eyegrasp.transforms import angle_xy
 from eyegrasp.v1 import common_pb2
 
 from . import mjcf
@@ -219,9 +220,7 @@ def _candidates(world, name: str, hand: str, tier: int = 0
         # at mid-body, as the two-finger side grasp, fingers wrapping either way round
         for centre, approach in _side_approaches(T_base_object, radial,
                                                  table + 0.5 * min(m.height, 0.16), tier):
-            turn = math.atan2(radial[0] * approach[1] - radial[1] * approach[0],
-                              float(radial @ approach))
-            if turn < SIDE_MIN_OFFSET - 1e-9:
+            if angle_xy(radial, approach) < SIDE_MIN_OFFSET - 1e-9:
                 continue  # FiveFingerSpec.side_min_offset: the bottle topples at the place
             # palm face 3 mm off the bottle surface
             p = centre - approach * (r + 0.003 - palm_to_tcp)

@@ -104,3 +104,12 @@ def test_pose_with_huge_quaternion_is_rejected_not_crashing() -> None:
     msg = common_pb2.Pose(orientation=common_pb2.Quaternion(w=1e308))
     with pytest.raises(InvalidArgument, match="unit quaternion"):
         pose_from_proto(msg)
+
+
+@pytest.mark.parametrize("deg", [0.0, 20.0, -43.0, 90.0, -135.0, 179.0])
+def test_angle_xy_is_the_signed_turn_about_z(deg: float) -> None:
+    """Closed form: v = rot_z(deg) u (any length, any z) -> angle_xy(u, v) = deg."""
+    u = np.array([0.8, -0.6, 0.3]) * 2.5
+    v = tf.rot_z(np.radians(deg)) @ u * 0.4 + np.array([0.0, 0.0, 1.0])
+    assert tf.angle_xy(u, v) == pytest.approx(np.radians(deg), abs=1e-12)
+    assert tf.angle_xy(v, u) == pytest.approx(-np.radians(deg), abs=1e-12)
