@@ -190,10 +190,8 @@ class PredictorSource:
     def propose(self, cell, cloud, object_class: str, hand: str,
                 current: np.ndarray | None, *, timeout: float, avoid: tuple[np.ndarray, ...] = ()):
         """``avoid``: TCP poses of grasps that were blocked (PredictRequest.avoid)."""
-        if avoid:
-            return cell.predict(cloud, object_class, hand, self.model, current, timeout=timeout,
-                                avoid=avoid)
-        return cell.predict(cloud, object_class, hand, self.model, current, timeout=timeout)
+        return cell.predict(cloud, object_class, hand, self.model, current, timeout=timeout,
+                            avoid=avoid)
 
 
 class OracleSource:

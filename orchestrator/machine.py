@@ -156,7 +156,7 @@ class Fault(Exception):
 
 class Retry(Exception):
     """Raised by VERIFY_HOLD (not held), GRASP or APPROACH (blocked short of the
-    target): a retry is left (-> REGRASP)."""
+    target) or VALIDATE (the grasp refused for its cloud): a retry is left (-> REGRASP)."""
 
 
 @dataclass(frozen=True)
@@ -274,7 +274,7 @@ class MachineOutcome:
     wall: float = 0.0
     cloud: CloudReading | None = None
     snapshot: np.ndarray | None = None  # overview image taken after ``snapshot_after``
-    attempts: int = 0  # grasp attempts (1 + retries after a failed hold check or a blocked grasp)
+    attempts: int = 0  # grasp attempts (1 + retries: failed hold check, blocked or refused grasp)
     first_hold: bool | None = None  # the first attempt's hold check (None: not reached)
 
     @property
@@ -512,20 +512,20 @@ class Machine:
         from each ``look_again`` pose (the camera turned about the point it looks at)."""
         self.attempts += 1
         views = self._look_again_poses()
-        # from where the arm is (the observe pose), then each look-again pose; after a
-        # grasp refused for its cloud, the look-again poses first and the observe pose last
-        order: list[int | None] = [None, *range(len(views))]
+        # (joints to move to first, what they are): from where the arm is (the observe
+        # pose), then each look-again pose; after a grasp refused for its cloud, the
+        # look-again poses first and the observe pose last
+        looks = [(q, f"look-again pose {k + 1} ({self.options.look_again[k]:+g} deg)")
+                 for k, q in enumerate(views)]
+        stops: list[tuple[np.ndarray | None, str]] = [(None, ""), *looks]
         if self._look_first and views:
-            order = [*range(len(views)), -1]
+            stops = [*looks, (self.poses.observe, "observe pose")]
         self._look_first = False
         err: CallError | None = None
-        for k in order:
-            if k == -1:
-                m: Motion = yield self.cell.move_j(self.poses.observe, timeout=self.remaining())
-                self._motion(m, "observe pose")
-            elif k is not None:
-                m = yield self.cell.move_j(views[k], timeout=self.remaining())
-                self._motion(m, f"look-again pose {k + 1} ({self.options.look_again[k]:+g} deg)")
+        for q, what in stops:
+            if q is not None:
+                m: Motion = yield self.cell.move_j(q, timeout=self.remaining())
+                self._motion(m, what)
             err = yield from self._capture_once()
             if err is None:
                 return
@@ -663,8 +663,7 @@ class Machine:
             if err.code == "INVALID_ARGUMENT":  # the arm's safety gate refused it: bad grasp
                 raise Fail(f"arm refused the pre-grasp: {err.message}") from err
             raise
-        if not m.reached and np.all(np.isfinite(m.q)):
-            self._retry_blocked(m, "pre-grasp")
+        self._retry_blocked(m, "pre-grasp")
         self._motion(m, "pre-grasp")
 
     def _grasp(self) -> Generator[Call[Any], Any, None]:
@@ -677,14 +676,14 @@ class Machine:
             raise
         if self._stopped_by_contact(m, self.targets.grasp):  # close anyway
             return
-        if not m.reached and np.all(np.isfinite(m.q)):
-            self._retry_blocked(m, "grasp pose")
+        self._retry_blocked(m, "grasp pose")
         self._motion(m, "grasp pose", task=True)
 
     def _retry_blocked(self, m: Motion, what: str) -> None:
-        """The hand stopped short of ``what`` (the grasp pose or the pre-grasp): with a
-        ``blocked_retries`` left, remember the grasp to avoid and retry (-> REGRASP)."""
-        if self._blocked >= self.options.blocked_retries:
+        """A motion to ``what`` (the grasp pose or the pre-grasp) that stopped short (not
+        reached, where it is known): with a ``blocked_retries`` left, remember the grasp
+        to avoid and retry (-> REGRASP); else nothing (the caller fails or faults)."""
+        if m.reached or not np.all(np.isfinite(m.q)) or self._blocked >= self.options.blocked_retries:
             return
         assert self.targets is not None
         self.q = m.q
@@ -776,21 +775,23 @@ class Machine:
         blocked pre-grasp nothing here (the move to the observe pose that follows is the
         reverse of the one out), nor after a grasp refused before the arm moved. The
         machine then observes again."""
-        if self._retry_from is State.VALIDATE:
-            self.proposal, self.targets, self.holding, self.cloud = None, None, None, None
-            return
-        assert self.targets is not None
-        if self._retry_from is State.GRASP:
-            m: Motion = yield self.cell.move_j(self.targets.pregrasp, timeout=self.remaining())
-            self._motion(m, "back-out to the pre-grasp")
-        if self._retry_from in (State.GRASP, State.APPROACH):
+        if self._retry_from is State.VERIFY_HOLD:
+            yield from self._set_down_and_back_off()
+        elif self._retry_from in (State.GRASP, State.APPROACH):
+            assert self.targets is not None
+            if self._retry_from is State.GRASP:
+                m: Motion = yield self.cell.move_j(self.targets.pregrasp, timeout=self.remaining())
+                self._motion(m, "back-out to the pre-grasp")
             if self._by_opening():  # an inside grasp went in with its jaws closed
                 g: GripperReading = yield self.cell.gripper_open(timeout=self.remaining())
                 if g.fault:
                     raise Fault(f"gripper fault: {g.fault}")
-            self.proposal, self.targets, self.holding, self.cloud = None, None, None, None
-            return
-        m = yield self.cell.move_l(self.targets.T_grasp, timeout=self.remaining())
+        self.proposal, self.targets, self.holding, self.cloud = None, None, None, None
+
+    def _set_down_and_back_off(self) -> Generator[Call[Any], Any, None]:
+        """REGRASP after a failed hold check: set down at the grasp pose, release, back off."""
+        assert self.targets is not None
+        m: Motion = yield self.cell.move_l(self.targets.T_grasp, timeout=self.remaining())
         if not self._stopped_by_contact(m, self.targets.grasp):
             self.q = m.q  # set down short of the grasp pose: release there
         yield from self._release()
@@ -805,7 +806,6 @@ class Machine:
             m = yield self.cell.move_l(T_up, timeout=self.remaining())
             self._motion(m, "rise after a blocked back-off")
         self._motion(m, "back-off after the release")
-        self.proposal, self.targets, self.holding, self.cloud = None, None, None, None
 
     def _retreat(self) -> Generator[Call[Any], Any, None]:
         q = self.q if self.q is not None else self.poses.place
